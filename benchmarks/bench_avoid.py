@@ -24,12 +24,13 @@ from _common import median_time, print_row  # noqa: E402
 
 from fte.config import config_from_dict  # noqa: E402
 from fte.examples import get_example  # noqa: E402
+from fte.gaussians import GaussianScene  # noqa: E402
+from fte.methods import synthesize  # noqa: E402
 from fte.motion.segment import segment  # noqa: E402
 from fte.motion.skill import fit  # noqa: E402
-from fte.motion.synthesize import synthesize  # noqa: E402
-from fte.scene.gaussians import GaussianScene  # noqa: E402
+from fte.scene.layers import TaskScene, task_density_field  # noqa: E402
 from fte.scene.objects import ObjectScene  # noqa: E402
-from fte.scene.setup import TaskScene, task_density_field  # noqa: E402
+from fte.task import plan_task  # noqa: E402
 
 
 def room(n: int, seed: int = 0) -> GaussianScene:
@@ -60,7 +61,7 @@ def run(demos: int = 256, anchor_demos: int = 8, total: int = 1_000_000) -> list
     cfg = config_from_dict(ex.config())
     d = ex.expert()
     m = fit(d, segment(d))
-    from fte.scene.procedural import build_example_scene
+    from fte.task.example_scene import build_example_scene
 
     base = build_example_scene(cfg)
     extra = room(total - base.n)
@@ -73,11 +74,11 @@ def run(demos: int = 256, anchor_demos: int = 8, total: int = 1_000_000) -> list
     print(f"  obstacle field build (once per scene): {build_s:.2f} s; layers "
           + ", ".join(f"{nm} {field.layer(nm).n}" for nm in field.names))
     scene = TaskScene(obj, field, ("table",))
-    synthesize(m, cfg, 8, 0, scene=scene, avoid=True)  # compile
-    ours = median_time(lambda: synthesize(m, cfg, demos, 0, scene=scene, avoid=True), repeat=5)
-    plain = median_time(lambda: synthesize(m, cfg, demos, 0), repeat=5)
-    res = synthesize(m, cfg, demos, 0, scene=scene, avoid=True)
-    off = synthesize(m, cfg, demos, 0, scene=scene, avoid=False)
+    synthesize(m, plan_task(cfg), 8, 0, scene=scene, avoid=True)  # compile
+    ours = median_time(lambda: synthesize(m, plan_task(cfg), demos, 0, scene=scene, avoid=True), repeat=5)
+    plain = median_time(lambda: synthesize(m, plan_task(cfg), demos, 0), repeat=5)
+    res = synthesize(m, plan_task(cfg), demos, 0, scene=scene, avoid=True)
+    off = synthesize(m, plan_task(cfg), demos, 0, scene=scene, avoid=False)
     print(f"  collision rate: avoidance on {res.batch.extras['collided'].mean():.1%}, "
           f"off {off.batch.extras['collided'].mean():.1%}; without a scene {plain * 1e3:.0f} ms")
     rows = []

@@ -22,7 +22,7 @@ from fte.examples import get_example  # noqa: E402
 from fte.methods import synthesize_method  # noqa: E402
 from fte.motion.segment import segment  # noqa: E402
 from fte.motion.skill import fit  # noqa: E402
-from fte.scene.setup import build_task_scene  # noqa: E402
+from fte.task import build_task_scene, plan_task  # noqa: E402
 
 
 def run(demos: int = 64, example: str = "push-pick-place", repeat: int = 3) -> list[dict]:
@@ -33,8 +33,8 @@ def run(demos: int = 64, example: str = "push-pick-place", repeat: int = 3) -> l
     scene = build_task_scene(cfg)
     per = {}
     for meth in ("fte", "fte-oa", "planner", "trajopt"):
-        synthesize_method(meth, m, cfg, 4, 0, scene=scene)  # warm-up (numba, OMPL)
-        ts = [synthesize_method(meth, m, cfg, demos, 0, scene=scene).wall_time_s / demos for _ in range(repeat)]
+        synthesize_method(meth, m, plan_task(cfg), 4, 0, scene=scene)  # warm-up (numba, OMPL)
+        ts = [synthesize_method(meth, m, plan_task(cfg), demos, 0, scene=scene).wall_time_s / demos for _ in range(repeat)]
         per[meth] = float(np.median(ts))
     print(f"synthesis time per demo, {example}, {demos} demos, median of {repeat}")
     rows = []

@@ -33,8 +33,8 @@ def main(argv=None) -> int:
 
     from fte.config import config_from_dict
     from fte.examples import get_example
-    from fte.scene.render.demos import build_cameras
-    from fte.scene.setup import build_task_scene
+    from fte.task import build_task_scene
+    from fte.task.render import camera_rig as build_cameras
 
     cfg = config_from_dict(get_example("push-pick-place").config())
     scene = build_task_scene(cfg).composed()

@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
+from fte.gaussians import GaussianScene
 from fte.scene.cameras import Camera
 from fte.scene.render.cpu import render
-from fte.scene.gaussians import GaussianScene
 
 
 def _uniform_on_box(rng, n, lo, hi):
@@ -199,8 +199,8 @@ def main(argv=None) -> int:
     # The built-in example scenes, from their own scene camera.
     from fte.config import config_from_dict
     from fte.examples import list_examples
-    from fte.scene.render.demos import build_cameras
-    from fte.scene.setup import build_task_scene
+    from fte.task import build_task_scene
+    from fte.task.render import camera_rig as build_cameras
 
     for ex in list_examples():
         cfg = config_from_dict(ex.config())

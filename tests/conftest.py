@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-from scipy.spatial.transform import Rotation
+import os
 
-from fte.demo import make_demo
+# As the fte command does for its process (see README): numba's parallel launches are slow on
+# small shared machines with libgomp's default wait policy. Set before numba loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from fte.demo import make_demo  # noqa: E402
 
 
 def smooth_demo(n: int = 600, rate: float = 100.0, marks=(200, 400), gripper_switch: float | None = None):

@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import GaussianScene
 from fte.scene.align import (
     POOR_INLIER_FRACTION,
     POOR_RMSE_M,
@@ -26,7 +27,6 @@ from fte.scene.align import (
     save_transform,
     umeyama,
 )
-from fte.scene.gaussians import GaussianScene
 from fte.scene.transform import Sim3, transform_scene
 
 # The shared data copy, else the copy shipped with the package (same bytes; CI may lack ../shared).

@@ -9,14 +9,16 @@ from scipy.integrate import solve_ivp
 from fte.config import config_from_dict
 from fte.demo import make_demo
 from fte.examples import get_example
+from fte.gaussians import GaussianScene
 from fte.motion.avoid import AvoidContext, AvoidOptions, body_density, rollout_avoid
 from fte.motion.dmp import fit_dmp, forcing_transform, rollout
 from fte.motion.segment import segment
 from fte.motion.skill import Goals, fit
+from fte.plan import segment_obstacles
 from fte.scene.density import DensityField, query
-from fte.scene.gaussians import GaussianScene
+from fte.scene.layers import FIXTURES_LAYER
 from fte.scene.obstacles import INFLATE_PER_RADIUS, obstacle_index, reduce_gaussians
-from fte.scene.setup import FIXTURES_LAYER, build_task_scene, segment_obstacles
+from fte.task import build_task_scene, plan_task
 
 
 def _scene(means, scale=0.004, opacity=0.9):
@@ -208,7 +210,7 @@ def test_default_obstacle_layers_per_segment():
     d = ex.expert()
     m = fit(d, segment(d))
     sc = build_task_scene(cfg)
-    active, enabled = segment_obstacles(cfg, m, sc.field)
+    active, enabled = segment_obstacles(plan_task(cfg), m, sc.field.names)
     names = sc.field.names
     col = {nm: active[:, names.index(nm)] for nm in names}
     assert not col[FIXTURES_LAYER].any()  # the table is never an obstacle
@@ -226,7 +228,7 @@ def test_captured_scene_with_labels_avoids_like_the_procedural_one(tmp_path):
     import yaml
 
     from fte.examples import write_example
-    from fte.motion.synthesize import synthesize
+    from fte.methods import synthesize
 
     task = write_example("push-pick-place", tmp_path)
     assert (tmp_path / "scene.ply").is_file() and (tmp_path / "scene_labels.npy").is_file()
@@ -239,6 +241,6 @@ def test_captured_scene_with_labels_avoids_like_the_procedural_one(tmp_path):
     assert {"static", FIXTURES_LAYER, "box", "bowl", "plant"} <= set(sc.field.names)
     d = get_example("push-pick-place").expert()
     m = fit(d, segment(d))
-    on = synthesize(m, cfg, 64, 0, scene=sc, avoid=True).batch
-    off = synthesize(m, cfg, 64, 0, scene=sc, avoid=False).batch
+    on = synthesize(m, plan_task(cfg), 64, 0, scene=sc, avoid=True).batch
+    off = synthesize(m, plan_task(cfg), 64, 0, scene=sc, avoid=False).batch
     assert on.extras["collided"].mean() == 0.0 and off.extras["collided"].mean() > 0.2

@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import GaussianScene
 from fte.scene.density import (
     DensityField,
     build_density_index,
@@ -19,7 +20,6 @@ from fte.scene.density import (
     field_density_at,
     query,
 )
-from fte.scene.gaussians import GaussianScene
 
 K = 3.0
 

@@ -21,7 +21,12 @@ from fte.io.csvfile import read_csv
 from fte.io.loaders import load_demo, sniff_h5_format
 from fte.io.npz import read_npz
 from fte.io.robomimic import read_robomimic
-from fte.io.teleop_h5 import TeleopH5Writer, list_demo_keys, read_teleop_h5, write_teleop_h5
+from fte.io.teleop_h5 import (
+    TeleopH5Writer,
+    list_demo_keys,
+    read_teleop_h5,
+    write_teleop_h5,
+)
 
 JOINTS = [f"arm0.j{i}" for i in range(7)]
 

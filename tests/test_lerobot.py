@@ -22,7 +22,12 @@ from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
 from fte.io.episode import Episode
-from fte.io.lerobot import CODEBASE_VERSION, LeRobotWriter, available_codecs, write_lerobot
+from fte.io.lerobot import (
+    CODEBASE_VERSION,
+    LeRobotWriter,
+    available_codecs,
+    write_lerobot,
+)
 
 H, W, FPS = 48, 64, 10
 QS = (0.01, 0.10, 0.50, 0.90, 0.99)

@@ -13,8 +13,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import GaussianScene
 from fte.io.splat import read_ply, write_ply
-from fte.scene.gaussians import GaussianScene
 from fte.scene.objects import (
     ObjectScene,
     SceneObject,
@@ -25,8 +25,8 @@ from fte.scene.objects import (
     read_labels,
     select_box,
 )
-from fte.scene.sh import rotate_sh
 from fte.scene.transform import Sim3, transform_scene
+from fte.sh import rotate_sh
 
 
 def random_scene(n, rng, centre=(0.0, 0.0, 0.0), spread=0.05, degree=2):

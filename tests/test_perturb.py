@@ -7,7 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.config import config_from_dict
-from fte.motion.perturb import _truncnorm, delta_transform, sample_perturbations
+from fte.motion.perturb import delta_transform, sample_perturbations
+from fte.options import truncnorm_from_uniform as _truncnorm
+from fte.task import perturb_spec
 
 
 def _cfg(perturb, segments=None):
@@ -36,7 +38,7 @@ def test_samples_respect_config_and_bounds():
     cfg = _cfg({"objects": {"box": {"trans_sigma_m": [0.02, 0.01, 0], "trans_bound_m": [0.03, 0.01, 0],
                                     "rot_sigma_deg": [0, 0, 10], "rot_bound_deg": [0, 0, 15]}},
                 "time_scale": {"sigma": 0.1, "bound": 0.2}})
-    pb = sample_perturbations(cfg, 2, 500, seed=3)
+    pb = sample_perturbations(perturb_spec(cfg), 2, 500, seed=3)
     o = pb.objects[:, 0]
     assert np.abs(o[:, 0]).max() <= 0.03 and np.abs(o[:, 1]).max() <= 0.01 and np.all(o[:, 2] == 0)
     assert np.abs(np.degrees(o[:, 5])).max() <= 15 and np.all(o[:, 3:5] == 0)
@@ -48,11 +50,11 @@ def test_samples_respect_config_and_bounds():
 
 def test_demo_i_does_not_depend_on_n_or_other_options():
     base = {"objects": {"box": {"trans_sigma_m": 0.02}}}
-    a = sample_perturbations(_cfg(base), 2, 40, seed=1)
-    b = sample_perturbations(_cfg(base), 2, 10, seed=1, start_index=30)
+    a = sample_perturbations(perturb_spec(_cfg(base)), 2, 40, seed=1)
+    b = sample_perturbations(perturb_spec(_cfg(base)), 2, 10, seed=1, start_index=30)
     np.testing.assert_array_equal(a.objects[30:], b.objects)
     more = {**base, "time_scale": {"sigma": 0.1}, "task": {"trans_sigma_m": 0.01}}
-    c = sample_perturbations(_cfg(more), 2, 40, seed=1)
+    c = sample_perturbations(perturb_spec(_cfg(more)), 2, 40, seed=1)
     np.testing.assert_array_equal(a.objects, c.objects)
 
 

@@ -12,18 +12,19 @@ pytest.importorskip("ompl")
 
 import fte.config  # noqa: E402
 from fte.baselines import PlannerOptions, synthesize_planner  # noqa: E402
-from fte.methods import synthesize_method  # noqa: E402
 from fte.demo import make_demo  # noqa: E402
 from fte.errors import FteError  # noqa: E402
 from fte.examples import get_example  # noqa: E402
+from fte.gaussians import GaussianScene  # noqa: E402
 from fte.io.teleop_h5 import TeleopH5Writer, read_teleop_h5  # noqa: E402
+from fte.methods import synthesize_method  # noqa: E402
 from fte.motion.avoid import AvoidContext  # noqa: E402
 from fte.motion.perturb import goals_from_perturbations, sample_perturbations  # noqa: E402
 from fte.motion.segment import segment  # noqa: E402
 from fte.motion.skill import Goals, collision_extras, fit  # noqa: E402
 from fte.scene.density import DensityField  # noqa: E402
-from fte.scene.gaussians import GaussianScene  # noqa: E402
 from fte.scene.obstacles import obstacle_index  # noqa: E402
+from fte.task import perturb_spec, plan_task
 
 N_DEMOS = 8
 # Against obstacles a query takes ~10 ms here; a generous budget keeps a loaded machine from
@@ -37,7 +38,7 @@ def ppp():
     cfg = fte.config.config_from_dict(ex.config())
     d = ex.expert()
     m = fit(d, segment(d))
-    goals = goals_from_perturbations(m, cfg, sample_perturbations(cfg, m.n_segments, N_DEMOS, 0))
+    goals = goals_from_perturbations(m, perturb_spec(cfg), sample_perturbations(perturb_spec(cfg), m.n_segments, N_DEMOS, 0))
     return cfg, m, goals, synthesize_planner(m, goals), m.rollout(goals)
 
 
@@ -134,7 +135,7 @@ def test_writes_valid_teleop_files(ppp, tmp_path):
 
 def test_task_helper_uses_fte_goals(ppp):
     cfg, m, goals, b, _ = ppp
-    r = synthesize_method("planner", m, cfg, 3, 0)
+    r = synthesize_method("planner", m, plan_task(cfg), 3, 0)
     np.testing.assert_array_equal(r.batch.goals.pos, goals.pos[:3])
     np.testing.assert_array_equal(r.batch.t, b.t[:3])
     np.testing.assert_allclose(r.batch.pos, b.pos[:3], atol=1e-12)

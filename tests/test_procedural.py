@@ -13,20 +13,18 @@ from scipy.spatial.transform import Rotation
 from fte.config import config_from_dict
 from fte.errors import FteError
 from fte.examples import get_example, list_examples
-from fte.scene.gaussians import SH_C0
+from fte.gaussians import SH_C0
+from fte.scene.plant import load_plant, place_plant, plant_path
 from fte.scene.procedural import (
     bowl_gaussians,
     box_gaussians,
-    build_example_scene,
     cylinder_gaussians,
-    load_plant,
     mug_gaussians,
-    place_plant,
     plane_gaussians,
-    plant_path,
     sphere_gaussians,
     wood_colors,
 )
+from fte.task.example_scene import build_example_scene
 
 EXAMPLES = [ex.name for ex in list_examples()]
 # The clutter around the box moves with it (objects.<clutter>.moves_with), so it is movable too.
@@ -390,7 +388,7 @@ def test_example_styles():
 
 def test_object_gaussians_elliptic_cylinder_and_errors():
     from fte.config import ObjectConfig
-    from fte.scene.procedural import object_gaussians
+    from fte.task.example_scene import object_gaussians
 
     g = object_gaussians("can", ObjectConfig(shape="cylinder", size_m=(0.10, 0.05, 0.04)))
     p = g.means.astype(np.float64)

@@ -11,11 +11,17 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import GaussianScene
 from fte.scene.cameras import Camera
-from fte.scene.gaussians import GaussianScene
 from fte.scene.render import available_renderers, get_renderer
 from fte.scene.render import render_scene as render_scene_any
-from fte.scene.render.cpu import _fetch_add, _radix_argsort_u32, eval_sh_numba, render, render_scene
+from fte.scene.render.cpu import (
+    _fetch_add,
+    _radix_argsort_u32,
+    eval_sh_numba,
+    render,
+    render_scene,
+)
 from fte.scene.render.gsplat_backend import to_gsplat_args
 
 H, W = 40, 56  # not multiples of 16

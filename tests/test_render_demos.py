@@ -11,10 +11,10 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from fte.cli import main
-from fte.scene.gaussians import GaussianScene
+from fte.gaussians import GaussianScene
 from fte.scene.render.cpu import render
-from fte.scene.sh import sh_basis
 from fte.scene.transform import Sim3, transform_scene
+from fte.sh import sh_basis
 
 
 def _psnr(a, b):

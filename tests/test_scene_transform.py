@@ -14,10 +14,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import GaussianScene
 from fte.io.splat import read_splat
-from fte.scene.gaussians import GaussianScene
-from fte.scene.sh import eval_sh
 from fte.scene.transform import Sim3, normalize_capture, transform_scene
+from fte.sh import eval_sh
 
 # The shared data copy, else the copy shipped with the package (same bytes; CI may lack ../shared).
 _SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "plant.splat"

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import smooth_demo
 from scipy.spatial.transform import Rotation
 
 from fte.demo import make_demo
 from fte.errors import FteError
 from fte.motion.segment import SegmentOptions, gripper_events, pause_splits, segment
-
-from conftest import smooth_demo
 
 
 def test_marks_define_segments():

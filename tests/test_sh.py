@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
-from fte.scene.sh import eval_sh, rotate_sh, sh_band_matrices, sh_basis
+from fte.sh import eval_sh, rotate_sh, sh_band_matrices, sh_basis
 
 
 def _unit(rng, n):

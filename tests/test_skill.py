@@ -8,12 +8,12 @@ from scipy.spatial.transform import Rotation
 
 from fte.config import config_from_dict
 from fte.examples import get_example
+from fte.methods import synthesize
 from fte.motion.perturb import goals_from_perturbations, sample_perturbations
 from fte.motion.segment import segment
 from fte.motion.skill import Goals, fit
-from fte.motion.synthesize import synthesize
 from fte.rotations import geodesic_angle
-
+from fte.task import perturb_spec, plan_task
 
 
 def test_expert_goals_reproduce_the_expert(demo):
@@ -80,13 +80,13 @@ def ppp():
 def test_same_seed_same_output_whatever_the_batch_size(ppp):
     d, m = ppp
     cfg = _cfg()
-    a = synthesize(m, cfg, 24, seed=5, batch_size=24).batch
-    b = synthesize(m, cfg, 24, seed=5, batch_size=7).batch
-    c = synthesize(m, cfg, 10, seed=5, batch_size=3).batch
+    a = synthesize(m, plan_task(cfg), 24, seed=5, batch_size=24).batch
+    b = synthesize(m, plan_task(cfg), 24, seed=5, batch_size=7).batch
+    c = synthesize(m, plan_task(cfg), 10, seed=5, batch_size=3).batch
     for name in ("t", "pos", "quat_xyzw", "gripper"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         np.testing.assert_array_equal(getattr(a, name)[:10], getattr(c, name))
-    e = synthesize(m, cfg, 24, seed=6).batch
+    e = synthesize(m, plan_task(cfg), 24, seed=6).batch
     assert np.abs(e.pos - a.pos).max() > 1e-3
 
 
@@ -95,13 +95,13 @@ def test_segments_tied_to_an_object_move_with_it(ppp):
     c = get_example("push-pick-place").config()
     c["perturb"] = {"objects": {"box": {"trans_sigma_m": [0.03, 0.03, 0], "rot_sigma_deg": [0, 0, 15]}}}
     cfg = config_from_dict(c)
-    pb = sample_perturbations(cfg, m.n_segments, 16, 0)
-    goals = goals_from_perturbations(m, cfg, pb)
+    pb = sample_perturbations(perturb_spec(cfg), m.n_segments, 16, 0)
+    goals = goals_from_perturbations(m, perturb_spec(cfg), pb)
     gp, _ = m.goal_poses()
     box0 = cfg.objects["box"].pose.matrix()
     from fte.motion.perturb import object_poses
 
-    box = object_poses(cfg, pb)["box"]
+    box = object_poses(perturb_spec(cfg), pb)["box"]
     tied = [k for k, s in enumerate(cfg.segments) if s.object == "box"]
     for n in range(16):
         delta = box[n] @ np.linalg.inv(box0)
@@ -121,7 +121,7 @@ def test_segments_tied_to_an_object_move_with_it(ppp):
 def test_shared_boundaries_stay_shared(ppp):
     d, m = ppp
     cfg = _cfg()
-    b = synthesize(m, cfg, 8, seed=0).batch
+    b = synthesize(m, plan_task(cfg), 8, seed=0).batch
     # A perturbed goal of segment k is where segment k+1 starts: one shared sample.
     np.testing.assert_allclose(b.pos[:, b.bounds[1:]], b.goals.pos, atol=1e-3)
     assert b.pos.shape[1] == d.n

@@ -19,6 +19,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fte.errors import FteError
+from fte.gaussians import SH_C0, GaussianScene
 from fte.io.splat import (
     read_ply,
     read_scene,
@@ -30,8 +31,7 @@ from fte.io.splat import (
     write_splat,
     write_spz,
 )
-from fte.scene.gaussians import SH_C0, GaussianScene
-from fte.scene.sh import eval_sh
+from fte.sh import eval_sh
 
 # The shared data copy, else the copy shipped with the package (same bytes; CI may lack ../shared).
 _SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "plant.splat"

@@ -21,6 +21,7 @@ from fte.config import config_from_dict
 from fte.demo import make_demo
 from fte.errors import FteError
 from fte.examples import get_example
+from fte.gaussians import GaussianScene
 from fte.io.teleop_h5 import TeleopH5Writer, read_teleop_h5
 from fte.motion.avoid import AvoidContext
 from fte.motion.perturb import goals_from_perturbations, sample_perturbations
@@ -28,8 +29,8 @@ from fte.motion.segment import segment
 from fte.motion.skill import Goals, fit
 from fte.rotations import geodesic_angle
 from fte.scene.density import DensityField
-from fte.scene.gaussians import GaussianScene
 from fte.scene.obstacles import obstacle_index
+from fte.task import perturb_spec, plan_task
 
 N_DEMOS = 8
 
@@ -43,7 +44,7 @@ def ppp():
     cfg = config_from_dict(ex.config())
     d = ex.expert()
     m = fit(d, segment(d))
-    goals = goals_from_perturbations(m, cfg, sample_perturbations(cfg, m.n_segments, N_DEMOS, 0))
+    goals = goals_from_perturbations(m, perturb_spec(cfg), sample_perturbations(perturb_spec(cfg), m.n_segments, N_DEMOS, 0))
     return m, goals
 
 
@@ -342,14 +343,15 @@ def test_scene_collision_metric_is_ftes(ppp):
     # With the example's own scene the metric in extras is FTE's collision_extras of the output.
     from fte.motion.perturb import object_poses
     from fte.motion.skill import collision_extras
-    from fte.scene.setup import avoid_context, build_task_scene
+    from fte.plan import avoid_context
+    from fte.task import build_task_scene
 
     m, _ = ppp
     ex = get_example("push-pick-place")
     cfg = config_from_dict(ex.config())
-    pb = sample_perturbations(cfg, m.n_segments, 3, 0)
-    g = goals_from_perturbations(m, cfg, pb)
-    ctx = avoid_context(cfg, m, build_task_scene(cfg), object_poses(cfg, pb))
+    pb = sample_perturbations(perturb_spec(cfg), m.n_segments, 3, 0)
+    g = goals_from_perturbations(m, perturb_spec(cfg), pb)
+    ctx = avoid_context(plan_task(cfg), m, build_task_scene(cfg), object_poses(perturb_spec(cfg), pb))
     b = synthesize_trajopt(m, g, avoid=ctx)
     want = collision_extras(b.pos, b.bounds, ctx)
     np.testing.assert_array_equal(b.extras["rho"], want["rho"])

@@ -11,31 +11,53 @@ The pipeline in five calls::
 
 and, from a task config, ``fte.run_synth("task.yaml", "out/")`` writes demos.h5, metrics.json
 and plots (what ``fte synth`` does).
+
+Names are imported on first use, so ``import fte`` (and ``fte --help``) loads neither numba nor
+scipy nor h5py. The layers, bottom to top, are described in docs/DESIGN.md.
 """
 
-import os as _os
+from __future__ import annotations
 
-# libgomp's default wait policy (spin, then sleep) costs ~8 ms per parallel numba launch on small
-# shared VMs (40 us with PASSIVE); it is read when numba first loads its OpenMP layer.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-from . import metrics  # noqa: E402
-from .config import TaskConfig, load_config  # noqa: E402
-from .demo import Demo, Segment, make_demo  # noqa: E402
-from .errors import FteError  # noqa: E402
-from .io.loaders import load_demo  # noqa: E402
-from .motion.dmp import DMP, fit_dmp, forcing_transform, rollout  # noqa: E402
-from .motion.perturb import goals_from_perturbations, sample_perturbations  # noqa: E402
-from .motion.segment import SegmentOptions, segment  # noqa: E402
-from .motion.skill import DMPOptions, Goals, SkillModel, SynthBatch, fit  # noqa: E402
-from .motion.synthesize import SynthResult, synthesize  # noqa: E402
-from .pipeline import run_eval, run_synth  # noqa: E402
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "Demo", "Segment", "make_demo", "FteError", "load_demo", "segment", "SegmentOptions", "fit", "DMPOptions",
-    "SkillModel", "Goals", "SynthBatch", "DMP", "fit_dmp", "rollout", "forcing_transform", "TaskConfig",
-    "load_config", "sample_perturbations", "goals_from_perturbations", "synthesize", "SynthResult", "run_synth",
-    "run_eval", "metrics", "__version__",
-]
+# public name -> module that defines it
+_EXPORTS = {
+    "Demo": "fte.demo", "Segment": "fte.demo", "make_demo": "fte.demo",
+    "FteError": "fte.errors",
+    "load_demo": "fte.io.loaders",
+    "DMP": "fte.motion.dmp", "fit_dmp": "fte.motion.dmp", "forcing_transform": "fte.motion.dmp",
+    "rollout": "fte.motion.dmp",
+    "sample_perturbations": "fte.motion.perturb", "goals_from_perturbations": "fte.motion.perturb",
+    "segment": "fte.motion.segment", "SegmentOptions": "fte.motion.segment",
+    "DMPOptions": "fte.motion.skill", "Goals": "fte.motion.skill", "SkillModel": "fte.motion.skill",
+    "SynthBatch": "fte.motion.skill", "fit": "fte.motion.skill",
+    "AvoidOptions": "fte.motion.avoid",
+    "TaskPlan": "fte.plan",
+    "SynthResult": "fte.methods", "synthesize": "fte.methods", "synthesize_method": "fte.methods",
+    "TaskConfig": "fte.config", "load_config": "fte.config",
+    "plan_task": "fte.task", "build_task_scene": "fte.task",
+    "run_synth": "fte.pipeline", "run_eval": "fte.pipeline",
+}
+# subpackages reachable as attributes after ``import fte`` (fte.scene.render, fte.task, ...)
+_SUBMODULES = {"baselines", "bench", "cli", "config", "demo", "errors", "evaluate", "examples", "io", "methods",
+               "metrics", "motion", "options", "pipeline", "plan", "plots", "progress", "rotations", "scene",
+               "task", "gaussians", "sh"}
+
+__all__ = sorted(_EXPORTS) + ["metrics", "__version__"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"fte.{name}")
+    else:
+        raise AttributeError(f"module 'fte' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS) | _SUBMODULES)

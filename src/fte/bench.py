@@ -22,7 +22,10 @@ from .errors import FteError
 from .evaluate import metrics_report
 from .io.atomic import atomic_path
 from .methods import METHODS, synthesize_method
+from .pipeline import batch_metrics, prepare
 from .progress import Reporter
+from .task.outputs import OutputPlan, write_outputs
+from .task.plan import plan_task
 
 __all__ = ["run_bench", "bench_table"]
 
@@ -82,15 +85,12 @@ def run_bench(
     -------
     dict: the bench.json content.
     """
-    from .outputs import OutputPlan, write_outputs
-    from .pipeline import _batch_metrics, prepare
-
     rep = Reporter(quiet)
     if not isinstance(cfg, TaskConfig):
         cfg = load_config(cfg)
     bad = [m for m in methods if m not in METHODS]
     if bad:
-        raise FteError(f"--methods: unknown {bad}; expected some of {list(METHODS)}")
+        raise FteError(f"methods: unknown {bad}; expected some of {list(METHODS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n = cfg.synth.num_demos if num_demos is None else int(num_demos)
@@ -99,23 +99,24 @@ def run_bench(
         demo, model = prepare(cfg)
     scene = None
     if cfg.scene is not None:
-        from .scene.setup import build_task_scene
+        from .task.scene import build_task_scene
 
         with rep.stage("building the scene"):
             scene = build_task_scene(cfg)
     run_methods = [m for m in methods if not (m == "fte-oa" and scene is None)]
     results: dict = {"task": cfg.name, "num_demos": n, "seed": seed, "expert": str(cfg.expert_path),
                      "planner_obstacles": planner_obstacles, "methods": {}}
+    plan = plan_task(cfg)
     batches = {}
     t_all = time.perf_counter()
     for m in run_methods:
         # Warm-up on two demos: numba compilation or cache loading, OMPL set-up, is not synthesis.
-        synthesize_method(m, model, cfg, min(2, n), seed, scene=scene, planner_obstacles=planner_obstacles)
+        synthesize_method(m, model, plan, min(2, n), seed, scene=scene, planner_obstacles=planner_obstacles)
         bar = rep.bar(n, f"{m}")
-        res = synthesize_method(m, model, cfg, n, seed, scene=scene, planner_obstacles=planner_obstacles,
+        res = synthesize_method(m, model, plan, n, seed, scene=scene, planner_obstacles=planner_obstacles,
                                 progress=lambda done, total: bar.update(done - bar.n))
         bar.close()
-        per = _batch_metrics(cfg, demo, res)
+        per = batch_metrics(cfg, demo, res)
         write_outputs(cfg, demo, model, res, OutputPlan(out_dir=out / m, method=m), scene=scene)
         rep_m = metrics_report(per)
         entry = {"summary": rep_m["summary"], "time_per_demo_s": res.wall_time_s / n,
@@ -151,6 +152,4 @@ def run_bench(
         plot_bench_bars(out / "plots" / "bench_metrics.png", results)
         plot_bench_overlays(out / "plots" / "bench_paths.png", demo.pos, {m: r.batch for m, r in batches.items()},
                             model.bounds - model.bounds[0], obstacles=obstacles, title=f"{cfg.name}: synthesized paths")
-    if not quiet:
-        print(table)
     return results

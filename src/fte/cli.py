@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
 
-from . import __version__  # noqa: F401 (re-exported for --version)
+from . import __version__
 from .errors import FteError
 
 __all__ = ["main", "build_parser"]
@@ -127,32 +128,35 @@ def _cmd_example(a) -> int:
 
 def _cmd_synth(a) -> int:
     from .examples import write_example
-    from .pipeline import run_synth
+    from .pipeline import SynthRequest, run_synth
 
     if (a.task is None) == (a.example is None):
         raise FteError("fte synth: give either TASK.yaml or --example NAME")
+    # Every option is checked before anything is written.
+    request = SynthRequest(num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
+                           include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
+                           compare_oa=a.compare_oa, render=a.render, formats=tuple(a.formats),
+                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles)
     task = a.task
     if a.example:
         task = write_example(a.example, a.out / "example", scene_assets=False)
-    res = run_synth(task, a.out, num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
-                    include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
-                    compare_oa=a.compare_oa, render=a.render, formats=a.formats, renderer=a.renderer,
-                    method=a.method, planner_obstacles=a.planner_obstacles)
+    res = run_synth(task, a.out, request)
     if not a.quiet:
         _print_summary(res.summary)
     return 0
 
 
 def _cmd_bench(a) -> int:
-    from .bench import run_bench
+    from .bench import bench_table, run_bench
     from .examples import write_example
 
     if (a.task is None) == (a.example is None):
         raise FteError("fte bench: give either TASK.yaml or --example NAME")
     task = a.task if a.example is None else write_example(a.example, a.out / "example", scene_assets=False)
-    run_bench(task, a.out, num_demos=a.num_demos, seed=a.seed, methods=tuple(a.methods),
-              planner_obstacles=a.planner_obstacles, quiet=a.quiet, plots=not a.no_plots)
+    results = run_bench(task, a.out, num_demos=a.num_demos, seed=a.seed, methods=tuple(a.methods),
+                        planner_obstacles=a.planner_obstacles, quiet=a.quiet, plots=not a.no_plots)
     if not a.quiet:
+        print(bench_table(results))
         print(f"wrote {a.out / 'bench.json'}, {a.out / 'bench.md'}")
     return 0
 
@@ -199,14 +203,13 @@ def _cmd_segment(a) -> int:
     from .config import load_config
     from .io.loaders import load_demo
     from .motion.segment import SegmentOptions, segment
-    from .pipeline import segment_options
 
     demo = load_demo(a.demo, demo_key=a.demo_key)
     labels: list[str] = []
     opts = SegmentOptions()
     if a.task:
         cfg = load_config(a.task)
-        opts = segment_options(cfg)
+        opts = cfg.segmentation
         labels = [s.label for s in cfg.segments]
     if a.no_marks:
         opts = replace(opts, use_marks=False)
@@ -232,6 +235,9 @@ def _cmd_segment(a) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fte`` command; returns the exit status."""
+    # libgomp's default wait policy (spin, then sleep) costs ~8 ms per parallel numba launch on
+    # small shared machines (40 us with PASSIVE); the command owns its process, so it sets it.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
     a = parser.parse_args(argv)
     if a.command is None:

@@ -6,14 +6,44 @@ Shared by ``fte synth`` (metrics.json) and ``fte eval``, so both report the same
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
+from pydantic import Field
 
 from . import metrics as M
-from .config import WritingConfig
+from .options import OptionsModel, Vec3
 from .rotations import geodesic_angle
 
-__all__ = ["demo_metrics", "metrics_report", "writing_inputs", "METRIC_UNITS"]
+__all__ = ["WritingOptions", "demo_metrics", "metrics_report", "writing_inputs", "METRIC_UNITS"]
+
+
+class WritingOptions(OptionsModel):
+    """The writing plane and raster settings of the writing-error metric (config ``writing:``).
+
+    Attributes
+    ----------
+    plane_origin, plane_normal : (3,)
+        The board's plane in the frame of ``object`` (robot base frame without one), m.
+    contact_tol_m : float
+        The pen is down within this distance of the plane, m.
+    object : str or None
+        The object the board belongs to (its per-demo pose moves the plane).
+    resolution : int
+        Raster size, px.
+    stroke_px : float
+        Stroke width, px.
+    normalization : {"common", "each"}
+        One bounding box for the expert and the demo, or one each.
+    """
+
+    plane_origin: Vec3 = (0.0, 0.0, 0.0)
+    plane_normal: Vec3 = (0.0, 0.0, 1.0)
+    contact_tol_m: float = Field(0.004, gt=0)
+    object: str | None = None
+    resolution: int = Field(64, ge=16)
+    stroke_px: float = Field(3.0, gt=0)
+    normalization: Literal["common", "each"] = "common"
 
 #: Units of each per-demo metric as reported (JSON keys).
 METRIC_UNITS = {
@@ -30,7 +60,7 @@ def _to_local(pos: np.ndarray, world_from_local: np.ndarray) -> np.ndarray:
     return pos @ inv[:3, :3].T + inv[:3, 3]
 
 
-def writing_inputs(writing: WritingConfig, expert_pos, demos_pos, expert_plane_pose=None, demo_plane_poses=None):
+def writing_inputs(writing: WritingOptions, expert_pos, demos_pos, expert_plane_pose=None, demo_plane_poses=None):
     """Pen-tip positions in the writing object's frame and pen-down flags.
 
     When the writing plane belongs to an object that moves between demos, each demo is
@@ -68,7 +98,7 @@ def demo_metrics(
     goals_pos: np.ndarray | None = None,
     goals_quat_xyzw: np.ndarray | None = None,
     bounds: np.ndarray | Sequence[np.ndarray] | None = None,
-    writing: WritingConfig | None = None,
+    writing: WritingOptions | None = None,
     expert_plane_pose: np.ndarray | None = None,
     demo_plane_poses: np.ndarray | None = None,
     n_samples: int = 200,
@@ -84,7 +114,7 @@ def demo_metrics(
         Intended segment goals; with ``bounds`` gives the goal error (worst segment).
     bounds : (K + 1,) or per-demo list, optional
         Segment boundary samples of the demos.
-    writing : WritingConfig, optional
+    writing : WritingOptions, optional
         Adds the writing error (pen-down strokes in the writing plane).
     expert_plane_pose, demo_plane_poses : (4, 4) and (N, 4, 4), optional
         World pose of the writing object for the expert and each demo.

@@ -1,13 +1,14 @@
 """The main jobs behind the CLI: ``synth`` (config -> demos.h5, metrics.json, plots) and ``eval``.
 
-Each is a plain function over the Python API, so a script can run it too.
+Each is a plain function over the Python API, so a script can run it too. The task config is
+read here (and in :mod:`fte.task`) and nowhere below: the layers under it get typed options.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -19,38 +20,101 @@ from .evaluate import demo_metrics, metrics_report
 from .io.atomic import atomic_path
 from .io.loaders import load_demo
 from .io.teleop_h5 import list_demo_keys, read_teleop_h5
-from .motion.segment import SegmentOptions, segment
-from .motion.skill import DMPOptions, SkillModel, fit
-from .motion.synthesize import SynthResult
+from .methods import METHODS, SynthResult, synthesize_method
+from .motion.segment import segment
+from .motion.skill import SkillModel, fit
 from .progress import Reporter
+from .task.outputs import FORMATS, OutputPlan, write_outputs
+from .task.plan import plan_task
 
-__all__ = ["prepare", "run_synth", "run_eval", "segment_options", "dmp_options", "SynthOutputs"]
-
-
-def segment_options(cfg: TaskConfig) -> SegmentOptions:
-    s = cfg.segmentation
-    return SegmentOptions(use_marks=s.use_marks, gripper_events=s.gripper_events, gripper_threshold=s.gripper_threshold,
-                          pause_min_s=s.pause_min_s, pause_speed_m_s=s.pause_speed_m_s, min_samples=s.min_samples)
-
-
-def dmp_options(cfg: TaskConfig) -> DMPOptions:
-    return DMPOptions(**cfg.dmp.model_dump())
+__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method"]
 
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
     """Load the expert, segment it and fit its pose DMPs, checking it against the config."""
     demo = load_demo(cfg.expert_path, demo_key=cfg.demo_key)
-    segs = segment(demo, segment_options(cfg))
+    segs = segment(demo, cfg.segmentation)
     if cfg.segments and len(cfg.segments) != len(segs):
         raise FteError(
             f"{cfg.expert_path}: the config lists {len(cfg.segments)} segments but the demo splits into "
             f"{len(segs)} (at samples {[s.start for s in segs[1:]]}); fix the marks or the config's segments"
         )
     labels = [c.label for c in cfg.segments] if cfg.segments else []
-    from dataclasses import replace
-
     segs = [replace(s, label=labels[s.index] if labels else "") for s in segs]
-    return demo, fit(demo, segs, dmp_options(cfg))
+    return demo, fit(demo, segs, cfg.dmp)
+
+
+@dataclass(frozen=True)
+class SynthRequest:
+    """What one ``synth`` run overrides of its task config (None: the config's value).
+
+    Attributes
+    ----------
+    num_demos, seed, batch_size, include_expert : override the config's ``synth`` section
+    quiet : no progress output
+    plots : write the figures
+    avoid : override ``avoid.enabled`` (obstacle avoidance, for tasks with a scene)
+    compare_oa : also synthesize the same demos with avoidance switched the other way and report
+        both runs' metrics in metrics.json (``compare_oa``); demos.h5 holds the configured run
+    render : override ``render.enabled`` (camera images; needs ``scene`` and ``cameras``)
+    formats : datasets to write besides demos.h5 (added to ``output.formats``): ``dp-zarr``,
+        ``lerobot``
+    renderer : ``auto``, ``cpu`` or ``gsplat`` (default: ``render.renderer``)
+    method : ``fte``, ``fte-oa``, ``planner`` or ``trajopt`` (default: ``fte-oa`` when the task has a
+        scene and avoidance is on, else ``fte``); see :mod:`fte.methods`
+    planner_obstacles : the planner plans against the density field
+    """
+
+    num_demos: int | None = None
+    seed: int | None = None
+    batch_size: int | None = None
+    include_expert: bool | None = None
+    quiet: bool = False
+    plots: bool = True
+    avoid: bool | None = None
+    compare_oa: bool = False
+    render: bool | None = None
+    formats: tuple[str, ...] = ()
+    renderer: str | None = None
+    method: str | None = None
+    planner_obstacles: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "formats", tuple(self.formats or ()))
+        if self.num_demos is not None and int(self.num_demos) < 1:
+            raise FteError(f"num_demos must be >= 1, got {self.num_demos}")
+        if self.batch_size is not None and int(self.batch_size) < 1:
+            raise FteError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.seed is not None and not 0 <= int(self.seed) < 2**63:
+            raise FteError(f"seed must be in [0, 2**63), got {self.seed}")
+        bad = [f for f in self.formats if f not in FORMATS]
+        if bad:
+            raise FteError(f"formats: unknown {bad}; expected some of {list(FORMATS)}")
+        if self.method is not None and self.method not in METHODS:
+            raise FteError(f"method: unknown {self.method!r}; expected one of {', '.join(METHODS)}")
+
+
+def resolve_method(method: str | None, has_scene: bool, avoid: bool, planner_obstacles: bool = False) -> tuple[str, bool]:
+    """The method a run uses and whether its demos avoid obstacles, decided once.
+
+    Parameters
+    ----------
+    method : str or None
+        Asked for (None: ``fte-oa`` with a scene and ``avoid``, else ``fte``).
+    has_scene : bool
+    avoid : bool
+        Avoidance asked for (the config's ``avoid.enabled`` or its override).
+    planner_obstacles : bool
+
+    Returns
+    -------
+    (method, obstacle_avoidance)
+    """
+    if method is None:
+        method = "fte-oa" if (avoid and has_scene) else "fte"
+    if method in ("fte", "fte-oa"):
+        return method, method == "fte-oa"
+    return method, has_scene and (planner_obstacles if method == "planner" else True)
 
 
 @dataclass(frozen=True)
@@ -72,117 +136,89 @@ def _writing_poses(cfg: TaskConfig, res: SynthResult | None):
     return base, (None if res is None else res.object_poses[w.object])
 
 
-def run_synth(
-    cfg: TaskConfig | str | Path,
-    out_dir: str | Path,
-    *,
-    num_demos: int | None = None,
-    seed: int | None = None,
-    batch_size: int | None = None,
-    include_expert: bool | None = None,
-    quiet: bool = False,
-    plots: bool = True,
-    avoid: bool | None = None,
-    compare_oa: bool = False,
-    render: bool | None = None,
-    formats: tuple[str, ...] | list[str] = (),
-    renderer: str | None = None,
-    method: str | None = None,
-    planner_obstacles: bool = False,
-) -> SynthOutputs:
+def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthRequest | None = None,
+              **overrides) -> SynthOutputs:
     """Synthesize demos for a task and write demos.h5, metrics.json and plots/ into ``out_dir``.
 
     Parameters
     ----------
     cfg : TaskConfig or path of a task YAML
     out_dir : directory (created)
-    num_demos, seed, batch_size, include_expert : override the config's ``synth`` section
-    quiet : no progress output
-    plots : write the figures
-    avoid : override ``avoid.enabled`` (obstacle avoidance, for tasks with a scene)
-    compare_oa : also synthesize the same demos with avoidance switched the other way and report
-        both runs' metrics in metrics.json (``compare_oa``); demos.h5 holds the configured run
-    render : override ``render.enabled`` (camera images; needs ``scene`` and ``cameras``)
-    formats : datasets to write besides demos.h5 (added to ``output.formats``): ``dp-zarr``,
-        ``lerobot``
-    renderer : ``auto``, ``cpu`` or ``gsplat`` (default: ``render.renderer``)
-    method : ``fte``, ``fte-oa``, ``planner`` or ``trajopt`` (default: ``fte-oa`` when the task has a
-        scene and ``avoid.enabled``, else ``fte``); see :mod:`fte.methods`
-    planner_obstacles : the planner plans against the density field
+    request : SynthRequest, optional
+        The run's overrides of the config; or give its fields as keyword arguments
+        (``run_synth(cfg, out, num_demos=8, render=False)``).
 
     With images or datasets, demos are resampled to the dataset rate (``render.rate_hz``) for
     writing; metrics.json is computed on the full-rate trajectories.
     """
-    rep = Reporter(quiet)
+    if request is None:
+        known = {f.name for f in fields(SynthRequest)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise TypeError(f"run_synth: unknown arguments {bad}")
+        request = SynthRequest(**overrides)
+    elif overrides:
+        request = replace(request, **overrides)
+    rq = request
+    rep = Reporter(rq.quiet)
     if not isinstance(cfg, TaskConfig):
         cfg = load_config(cfg)
+    if cfg.scene is None and (rq.compare_oa or rq.avoid):
+        raise FteError(f"{cfg.name}: obstacle avoidance needs a scene (the config has no 'scene' section)")
+    if rq.method not in (None, "fte", "fte-oa") and rq.compare_oa:
+        raise FteError(f"compare_oa compares fte with and without avoidance; it does not apply to method {rq.method}")
+    do_render = bool(cfg.render.enabled if rq.render is None else rq.render)
+    if do_render and (cfg.scene is None or not cfg.cameras):
+        if rq.render:
+            raise FteError(f"{cfg.name}: rendering needs a 'scene' and at least one entry in 'cameras'")
+        do_render = False
+    method, oa_on = resolve_method(rq.method, cfg.scene is not None,
+                                   bool(cfg.avoid.enabled if rq.avoid is None else rq.avoid), rq.planner_obstacles)
+    plan = plan_task(cfg)
+    n = plan.num_demos if rq.num_demos is None else int(rq.num_demos)
+    seed = plan.seed if rq.seed is None else int(rq.seed)
+    fmts = tuple(dict.fromkeys(list(cfg.output.formats) + list(rq.formats)))
+    keep_expert = bool(cfg.synth.include_expert if rq.include_expert is None else rq.include_expert)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     with rep.stage(f"loading and fitting {cfg.expert_path.name}"):
         demo, model = prepare(cfg)
     rep.info(f"{model.n_segments} segments, {demo.n} samples over {demo.duration:.1f} s")
-    n = cfg.synth.num_demos if num_demos is None else int(num_demos)
-    if n < 1:
-        raise FteError(f"--num-demos must be >= 1, got {n}")
-    seed = cfg.synth.seed if seed is None else int(seed)
     scene = None
     if cfg.scene is not None:
-        from .scene.setup import build_task_scene
+        from .task.scene import build_task_scene
 
         with rep.stage("building the scene and its obstacle field"):
             scene = build_task_scene(cfg)
         rep.info(f"scene: {scene.objects.n} Gaussians, obstacle layers {', '.join(scene.field.names)}")
-    elif compare_oa or avoid:
-        raise FteError(f"{cfg.name}: obstacle avoidance needs a scene (the config has no 'scene' section)")
-    oa_on = bool(cfg.avoid.enabled if avoid is None else avoid) and scene is not None
-    from .methods import synthesize_method
-
-    if method is None:
-        method = "fte-oa" if oa_on else "fte"
-    if method in ("fte", "fte-oa"):
-        oa_on = method == "fte-oa"
-    else:
-        oa_on = scene is not None and (planner_obstacles if method == "planner" else True)
-    if method not in ("fte", "fte-oa") and compare_oa:
-        raise FteError("--compare-oa compares fte with and without avoidance; it does not apply to --method " + method)
 
     def run(m: str, label: str):
         bar = rep.bar(n, label)
-        r = synthesize_method(m, model, cfg, n, seed, scene=scene, batch_size=batch_size,
-                              progress=lambda done, total: bar.update(done - bar.n), planner_obstacles=planner_obstacles)
+        r = synthesize_method(m, model, plan, n, seed, scene=scene, batch_size=rq.batch_size,
+                              progress=lambda done, total: bar.update(done - bar.n),
+                              planner_obstacles=rq.planner_obstacles)
         bar.close()
         return r
 
     res = run(method, f"synthesizing ({method})")
     rep.info(f"synthesized {n} demos with {method} in {res.wall_time_s:.3f} s")
     other = None
-    if compare_oa and scene is not None:
-        other = run("fte" if oa_on else "fte-oa", f"synthesizing with obstacle avoidance {'off' if oa_on else 'on'} for comparison")
-    keep_expert = cfg.synth.include_expert if include_expert is None else include_expert
+    if rq.compare_oa and scene is not None:
+        other = run("fte" if oa_on else "fte-oa",
+                    f"synthesizing with obstacle avoidance {'off' if oa_on else 'on'} for comparison")
 
     # demos.h5 in the teleop schema (and images, datasets), streamed demo by demo.
-    do_render = bool(cfg.render.enabled if render is None else render)
-    if do_render and (scene is None or not cfg.cameras):
-        if render:
-            raise FteError(f"{cfg.name}: rendering needs a 'scene' and at least one entry in 'cameras'")
-        do_render = False
-    fmts = tuple(dict.fromkeys(list(cfg.output.formats) + list(formats or ())))
-    from .outputs import FORMATS, OutputPlan, write_outputs
-
-    bad = [f for f in fmts if f not in FORMATS]
-    if bad:
-        raise FteError(f"--format: unknown {bad}; expected some of {list(FORMATS)}")
-    plan = OutputPlan(out_dir=out, formats=fmts, render=do_render, include_expert=bool(keep_expert),
-                      method=method, renderer=renderer)
+    oplan = OutputPlan(out_dir=out, formats=fmts, render=do_render, include_expert=keep_expert, method=method,
+                       renderer=rq.renderer)
     with rep.stage("writing demos.h5" + (" with rendered images" if do_render else "")
                    + (f" and {', '.join(fmts)}" if fmts else "")):
-        written = write_outputs(cfg, demo, model, res, plan, scene=scene, reporter=rep)
+        written = write_outputs(cfg, demo, model, res, oplan, scene=scene, reporter=rep)
     h5 = written["demos_h5"]
 
     with rep.stage("computing metrics"):
-        per = _batch_metrics(cfg, demo, res)
-        per_other = None if other is None else _batch_metrics(cfg, demo, other)
+        per = batch_metrics(cfg, demo, res)
+        per_other = None if other is None else batch_metrics(cfg, demo, other)
     keys = [f"demo_{i + (1 if keep_expert else 0)}" for i in range(n)]
     extra = {}
     if scene is not None:
@@ -192,18 +228,8 @@ def run_synth(
     extra["outputs"] = {"demos_h5": str(h5), "rate_hz": written["rate_hz"], "cameras": list(written["cameras"]),
                         **{k: str(written[k]) for k in ("dp_zarr", "lerobot") if k in written}}
     if other is not None:
-        runs = {True: (per, res), False: (per_other, other)} if oa_on else {True: (per_other, other), False: (per, res)}
-        extra["compare_oa"] = {
-            ("oa_on" if on else "oa_off"): {
-                "collision_rate": float(np.mean(p["collided"])),
-                "summary": metrics_report(p)["summary"],
-                "synthesis_wall_time_s": r.wall_time_s,
-            }
-            for on, (p, r) in runs.items()
-        }
+        extra["compare_oa"] = _compare_oa(oa_on, (per, res), (per_other, other))
         c = extra["compare_oa"]
-        c["dtw_pos_ratio_on_over_off"] = c["oa_on"]["summary"]["dtw_pos_m"]["mean"] / max(
-            c["oa_off"]["summary"]["dtw_pos_m"]["mean"], 1e-12)
         rep.info(f"collision rate: avoidance on {c['oa_on']['collision_rate']:.1%}, off {c['oa_off']['collision_rate']:.1%}")
     report = metrics_report(
         per, keys=keys, task=cfg.name, method=method, seed=seed, expert=str(cfg.expert_path),
@@ -211,7 +237,7 @@ def run_synth(
         synthesis_time_per_demo_s=res.wall_time_s / n, total_wall_time_s=None, **extra,
     )
     figs: list[Path] = []
-    if plots:
+    if rq.plots:
         with rep.stage("plotting"):
             names = ("avoidance on", "avoidance off") if oa_on else ("avoidance off", "avoidance on")
             figs = make_plots(out / "plots", cfg, demo, model, res, per, scene=scene, other=other,
@@ -230,7 +256,24 @@ def run_synth(
     return SynthOutputs(out, h5, mj, tuple(figs), report["summary"])
 
 
-def _batch_metrics(cfg: TaskConfig, demo: Demo, res: SynthResult) -> dict:
+def _compare_oa(oa_on: bool, this: tuple, other: tuple) -> dict:
+    # The same demos with avoidance on and off: metrics of both runs and the DTW ratio.
+    runs = {True: this, False: other} if oa_on else {True: other, False: this}
+    c = {
+        ("oa_on" if on else "oa_off"): {
+            "collision_rate": float(np.mean(p["collided"])),
+            "summary": metrics_report(p)["summary"],
+            "synthesis_wall_time_s": r.wall_time_s,
+        }
+        for on, (p, r) in runs.items()
+    }
+    c["dtw_pos_ratio_on_over_off"] = c["oa_on"]["summary"]["dtw_pos_m"]["mean"] / max(
+        c["oa_off"]["summary"]["dtw_pos_m"]["mean"], 1e-12)
+    return c
+
+
+def batch_metrics(cfg: TaskConfig, demo: Demo, res: SynthResult) -> dict:
+    """Per-demo metrics of a synthesized batch against the expert (what metrics.json reports)."""
     b = res.batch
     e0, dposes = _writing_poses(cfg, res)
     per = demo_metrics(demo.pos, demo.quat_xyzw, b.pos, b.quat_xyzw, goals_pos=b.goals.pos,

@@ -42,7 +42,6 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -50,13 +49,14 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FteError
 from ..motion.skill import Goals, SkillModel, SynthBatch, collision_extras
+from ..options import options
 from ..rotations import fix_quat_signs_batch
 from ..scene.density import field_density_value_at
 
 __all__ = ["PlannerOptions", "synthesize_planner", "min_jerk"]
 
 
-@dataclass(frozen=True)
+@options
 class PlannerOptions:
     """Settings of the keyframe + sampling-planner baseline.
 
@@ -83,8 +83,9 @@ class PlannerOptions:
     bounds_margin_m : float
         The position bounds of the state space: the box around the expert's positions and the
         demo's keyframes, grown by this much, m.
-    seed : int
-        Seed of OMPL's random generators (per query, derived from ``(seed, demo index, segment)``).
+    seed : int or None
+        Seed of OMPL's random generators (per query, derived from ``(seed, demo index, segment)``);
+        None: the run's seed (0 when called directly).
     obstacles : bool
         Plan against the obstacle field of ``avoid`` (default False: as in the paper, the
         planner ignores obstacles). Segments whose coupling is off in ``avoid.enabled``
@@ -106,7 +107,7 @@ class PlannerOptions:
     simplify_time_s: float = 0.0
     orientation_weight_m_per_rad: float = 0.1
     bounds_margin_m: float = 0.15
-    seed: int = 0
+    seed: int | None = None
     obstacles: bool = False
     endpoint_free_m: float = 0.03
     rho_margin: float = 0.0
@@ -128,7 +129,9 @@ def min_jerk(tau: np.ndarray) -> np.ndarray:
 
 def _ompl():
     try:
-        from ompl import base as ob, geometric as og, util as ou
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise FteError("the planner baseline needs OMPL's Python bindings: pip install 'ompl>=2.0'") from e
     return ob, og, ou
@@ -303,7 +306,7 @@ def _plan_demo(ob, og, ou, kp: np.ndarray, kq: np.ndarray, lo: np.ndarray, hi: n
             # (its sampler and nearest-neighbour structure) and the simplifier (made by setup()).
             # (OMPL would warn that reseeding after the first draw is not deterministic; it is,
             # for the generators created afterwards, and its console is silenced here.)
-            ou.RNG.setSeed(_query_seed(o.seed, index, k))
+            ou.RNG.setSeed(_query_seed(0 if o.seed is None else o.seed, index, k))
             planner = og.RRTConnect(si)
             planner.setRange(o.range_m)
             ss.setPlanner(planner)

@@ -130,6 +130,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import FteError, input_error
 from ..motion.skill import Goals, SkillModel, SynthBatch, collision_extras
+from ..options import options
 from ..rotations import fix_quat_signs_batch, right_jacobian_so3
 from ..scene.density import field_density_at
 from ..scene.obstacles import from_power_sum
@@ -160,7 +161,7 @@ ANGLE_SCALE_RAD = 0.1
 ANG_ACC_SCALE = 1.0
 
 
-@dataclass(frozen=True)
+@options
 class TrajOptOptions:
     """Weights and solver settings of the trajectory-optimisation baseline.
 

@@ -86,7 +86,7 @@ def write_example(name: str, directory: Path | str, *, scene_assets: bool = True
 
         from ..config import config_from_dict
         from ..io.splat import write_ply
-        from ..scene.setup import build_task_scene
+        from ..task.scene import build_task_scene
 
         sc = build_task_scene(config_from_dict(cfg)).composed()
         write_ply(d / "scene.ply", sc)

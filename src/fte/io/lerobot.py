@@ -71,8 +71,8 @@ import numba
 import numpy as np
 
 from ..errors import FteError, input_error
-from .atomic import move_into_place
 from .actions import ACTION_DIM
+from .atomic import move_into_place
 from .episode import STATE_DIM, Episode
 
 __all__ = [

@@ -1,6 +1,6 @@
 """3D Gaussian Splatting scene files: INRIA ``.ply``, antimatter15 ``.splat``, Niantic ``.spz``.
 
-Every reader returns a :class:`~fte.scene.gaussians.GaussianScene` in activated form (linear
+Every reader returns a :class:`~fte.gaussians.GaussianScene` in activated form (linear
 scales in m, opacities 0..1, unit quaternions wxyz, SH ``(N, K, 3)``) and validates what it
 reads: a bad file raises :class:`~fte.errors.FteError` naming the file, the field and what
 was expected. Writers go through a temporary file and a rename, so no half-written file is
@@ -69,9 +69,9 @@ from scipy.spatial.transform import Rotation
 from scipy.special import expit
 
 from ..errors import FteError, input_error
+from ..gaussians import SH_C0, GaussianScene, sh_degree_from_k
 from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
-from ..scene.gaussians import SH_C0, GaussianScene, sh_degree_from_k
-from ..scene.sh import rotate_sh, sh_band_matrices
+from ..sh import rotate_sh, sh_band_matrices
 
 __all__ = [
     "read_ply",

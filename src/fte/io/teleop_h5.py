@@ -34,8 +34,8 @@ import numpy as np
 
 from ..demo import Demo, make_demo, marks_to_indices
 from ..errors import FteError, input_error
-from .atomic import move_into_place
 from .actions import actions_from_poses
+from .atomic import move_into_place
 
 __all__ = ["list_demo_keys", "read_teleop_h5", "TeleopH5Writer", "write_teleop_h5"]
 

@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import FteError, input_error
-from .atomic import move_into_place
 from .actions import ACTION_DIM
+from .atomic import move_into_place
 from .episode import STATE_DIM, Episode
 
 __all__ = ["DPZarrWriter", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]

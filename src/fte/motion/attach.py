@@ -12,23 +12,29 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..config import TaskConfig
-
 __all__ = ["segment_attachments", "object_trajectories"]
 
 
-def segment_attachments(cfg: TaskConfig, model) -> list[tuple[str, ...]]:
-    """Per segment, the objects that move with the end effector."""
+def segment_attachments(model, manipulated: tuple[str, ...], attach: tuple = ()) -> list[tuple[str, ...]]:
+    """Per segment, the objects that move with the end effector.
+
+    Parameters
+    ----------
+    model : SkillModel
+    manipulated : tuple of str
+        Objects attached by default while the gripper is closed.
+    attach : tuple of (tuple of str or None)
+        Per segment (may be shorter than the model's), the explicit list (None: the default).
+    """
     g = model.demo.gripper
     thr = 0.5 * (g.min() + g.max()) if g.max() - g.min() > 1e-3 else np.inf
-    manipulated = tuple(nm for nm, oc in cfg.objects.items() if oc.role == "manipulated")
     out = []
     for k, seg in enumerate(model.segments):
-        sc = cfg.segments[k] if k < len(cfg.segments) else None
-        if sc is not None and sc.attach is not None:
-            out.append(tuple(sc.attach))
+        explicit = attach[k] if k < len(attach) else None
+        if explicit is not None:
+            out.append(tuple(explicit))
         else:
-            out.append(manipulated if seg.gripper > thr else ())
+            out.append(tuple(manipulated) if seg.gripper > thr else ())
     return out
 
 

@@ -48,11 +48,13 @@ All N rollouts of a segment run in one parallel kernel.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numba as nb
 import numpy as np
+from pydantic import Field
 
-from ..errors import FteError
+from ..options import options
 from ..scene.density import field_density_at, field_density_value_at
 from ..scene.obstacles import DEFAULT_POWER, from_power_sum
 from .dmp import DMP, discretize
@@ -60,12 +62,18 @@ from .dmp import DMP, discretize
 __all__ = ["AvoidOptions", "AvoidContext", "BODY_DIRECTIONS", "rollout_avoid", "body_density"]
 
 
-@dataclass(frozen=True)
+@options
 class AvoidOptions:
-    """Parameters of the density coupling (defaults suit table-top tasks with 3DGS scans).
+    """Obstacle avoidance with the density field (defaults suit table-top tasks with 3DGS scans).
+
+    The task config's ``avoid:`` section is this record. The field is the scene reduced to
+    ``obstacle_voxel_m`` clusters and inflated by ``ee_radius_m`` (:mod:`fte.scene.obstacles`); a
+    demo collides where it exceeds ``rho_th``.
 
     Attributes
     ----------
+    enabled : bool
+        The coupling is on (for tasks with a scene; the collision metric is computed either way).
     rho_th : float
         Collision threshold on the density (a demo collides where the body density exceeds it).
     react_frac : float
@@ -75,6 +83,8 @@ class AvoidOptions:
     ee_radius_m : float
         End-effector radius, m: the obstacle field is inflated by it (see
         :mod:`fte.scene.obstacles`); the field is built with it, the kernel does not use it.
+    obstacle_voxel_m : float
+        Cluster size of the obstacle field, m (used when the field is built).
     lookahead_s : float
         Lookahead time along the velocity, s.
     lookahead_max_m : float
@@ -97,25 +107,27 @@ class AvoidOptions:
         Integration sub-steps per sample interval.
     """
 
-    rho_th: float = 0.3
-    react_frac: float = 0.05
-    full_frac: float = 0.5
-    ee_radius_m: float = 0.02
-    lookahead_s: float = 0.3
-    lookahead_max_m: float = 0.08
-    gain: float = 30.0
-    gamma: float = 1.5
-    heading_floor: float = 0.2
-    return_kp: float = 30.0
-    return_kd: float = 11.0
-    return_max: float = 3.0
-    goal_fade_m: float = 0.03
-    end_fade: float = 0.12
-    substeps: int = 2
+    enabled: bool = True
+    rho_th: Annotated[float, Field(gt=0)] = 0.3
+    react_frac: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    full_frac: Annotated[float, Field(gt=0, le=1)] = 0.5
+    ee_radius_m: Annotated[float, Field(ge=0)] = 0.02
+    obstacle_voxel_m: Annotated[float, Field(ge=0)] = 0.01
+    lookahead_s: Annotated[float, Field(ge=0)] = 0.3
+    lookahead_max_m: Annotated[float, Field(ge=0)] = 0.08
+    gain: Annotated[float, Field(ge=0)] = 30.0
+    gamma: Annotated[float, Field(ge=0)] = 1.5
+    heading_floor: Annotated[float, Field(ge=0, le=1)] = 0.2
+    return_kp: Annotated[float, Field(ge=0)] = 30.0
+    return_kd: Annotated[float, Field(ge=0)] = 11.0
+    return_max: Annotated[float, Field(ge=0)] = 3.0
+    goal_fade_m: Annotated[float, Field(ge=0)] = 0.03
+    end_fade: Annotated[float, Field(ge=0, lt=1)] = 0.12
+    substeps: Annotated[int, Field(ge=1, le=64)] = 2
 
     def __post_init__(self):
-        if not (self.rho_th > 0 and 0 <= self.react_frac < 1 and self.ee_radius_m >= 0 and self.substeps >= 1):
-            raise FteError(f"AvoidOptions: invalid values {self}")
+        if not self.react_frac < self.full_frac:
+            raise ValueError(f"react_frac ({self.react_frac}) must be below full_frac ({self.full_frac})")
 
 
 def _body_directions() -> np.ndarray:

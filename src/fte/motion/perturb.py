@@ -12,16 +12,25 @@ transform that rotates about the perturbed thing's own origin.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from pydantic import Field
 from scipy.spatial.transform import Rotation
-from scipy.special import ndtr, ndtri
 
-from ..config import Bounded, TaskConfig
+from ..options import (
+    Bounded,
+    OptionsModel,
+    Vec3,
+    rigid_from_uniform,
+    truncnorm_from_uniform,
+)
 from .skill import Goals, SkillModel
 
 __all__ = [
+    "TimeScale",
+    "PerturbOptions",
+    "PerturbSpec",
     "PerturbationBatch",
     "sample_perturbations",
     "delta_transform",
@@ -31,34 +40,63 @@ __all__ = [
 ]
 
 
+class TimeScale(OptionsModel):
+    """Whole-demo duration factor ``1 + e``, ``e`` a truncated Gaussian (bound default: 2 sigma, at most 0.9)."""
+
+    sigma: float = Field(0.0, ge=0.0)
+    bound: float | None = Field(None, ge=0.0, lt=1.0)
+
+
+class PerturbOptions(OptionsModel):
+    """What varies between synthesized demos (the task config's ``perturb:`` section).
+
+    objects: per named object, how its pose varies (segments tied to it follow).
+    task: one rigid transform of the whole task (all objects and goals) about ``task_origin``.
+    start: the robot's start pose.
+    time_scale: whole-demo duration factor.
+    """
+
+    objects: dict[str, Bounded] = {}
+    task: Bounded | None = None
+    task_origin: Vec3 = (0.0, 0.0, 0.0)
+    start: Bounded | None = None
+    time_scale: TimeScale | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class PerturbSpec:
+    """Everything perturbation sampling needs: the options plus the task's objects and segments.
+
+    Attributes
+    ----------
+    options : PerturbOptions
+    object_poses : dict name -> (4, 4) array
+        Nominal world pose of every object of the task (robot base frame, m), in task order.
+    moves_with : dict name -> name
+        Objects that share another object's perturbation.
+    segment_objects : tuple of (str or None)
+        Per segment (in order; may be shorter than the model's segments), the object its goal
+        belongs to.
+    segment_noise : tuple of (Bounded or None)
+        Per segment, the goal noise.
+    """
+
+    options: PerturbOptions = field(default_factory=PerturbOptions)
+    object_poses: dict = field(default_factory=dict)
+    moves_with: dict = field(default_factory=dict)
+    segment_objects: tuple = ()
+    segment_noise: tuple = ()
+
+    def segment_object(self, k: int) -> str | None:
+        return self.segment_objects[k] if k < len(self.segment_objects) else None
+
+    def noise(self, k: int) -> Bounded | None:
+        return self.segment_noise[k] if k < len(self.segment_noise) else None
+
+
 def demo_rng(seed: int, index: int) -> np.random.Generator:
     """The generator of demo ``index`` in a run with ``seed``."""
     return np.random.default_rng([int(seed), int(index)])
-
-
-def _truncnorm(u: np.ndarray, sigma: np.ndarray, bound: np.ndarray) -> np.ndarray:
-    # Inverse-CDF sampling of N(0, sigma) truncated to [-bound, bound] from uniforms u in [0, 1).
-    sigma = np.asarray(sigma, dtype=np.float64)
-    bound = np.asarray(bound, dtype=np.float64)
-    ok = (sigma > 0) & (bound > 0)
-    s = np.where(ok, sigma, 1.0)
-    lo = ndtr(-bound / s)
-    x = s * ndtri(lo + u * (1.0 - 2.0 * lo))
-    return np.where(ok, np.clip(x, -bound, bound), 0.0)
-
-
-def _map_rigid(u: np.ndarray, b: Bounded | None) -> np.ndarray:
-    """(..., 6) uniforms -> ``[t (3), rotvec (3)]`` truncated-Gaussian draws (zeros for None)."""
-    if b is None:
-        return np.zeros(u.shape)
-    tr = _truncnorm(u[..., :3], np.asarray(b.trans_sigma_m), b.trans_bound)
-    rv = _truncnorm(u[..., 3:], np.radians(b.rot_sigma_deg), b.rot_bound_rad)
-    return np.concatenate([tr, rv], axis=-1)
-
-
-def _draw_rigid(rng: np.random.Generator, b: Bounded | None) -> np.ndarray:
-    """One rigid perturbation from ``rng`` (always six uniforms, so streams stay aligned)."""
-    return _map_rigid(rng.random(6), b)
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,21 +151,22 @@ class PerturbationBatch:
         }
 
 
-def sample_perturbations(cfg: TaskConfig, n_segments: int, n: int, seed: int, start_index: int = 0) -> PerturbationBatch:
+def sample_perturbations(spec: PerturbSpec, n_segments: int, n: int, seed: int,
+                         start_index: int = 0) -> PerturbationBatch:
     """Draw the perturbations of demos ``start_index .. start_index + n - 1``.
 
     Parameters
     ----------
-    cfg : TaskConfig
+    spec : PerturbSpec
     n_segments : int
         Number of segments ``K`` of the fitted model.
     n : int
     seed : int
     start_index : int
     """
-    p = cfg.perturb
+    p = spec.options
     names = tuple(sorted(p.objects))
-    seg_noise = [cfg.segments[k].goal_noise if k < len(cfg.segments) else None for k in range(n_segments)]
+    seg_noise = [spec.noise(k) for k in range(n_segments)]
     n_items = 2 + len(names) + n_segments
     # One small generator per demo is what makes demos independent of batching; each draws a
     # fixed block of uniforms (6 per rigid item, 1 for the time scale), mapped below all at once.
@@ -135,15 +174,15 @@ def sample_perturbations(cfg: TaskConfig, n_segments: int, n: int, seed: int, st
     for i in range(n):
         u[i] = demo_rng(seed, start_index + i).random(n_items * 6 + 1)
     blocks = u[:, :-1].reshape(n, n_items, 6)
-    task = _map_rigid(blocks[:, 0], p.task)
-    start = _map_rigid(blocks[:, 1], p.start)
-    objs = np.stack([_map_rigid(blocks[:, 2 + j], p.objects[nm]) for j, nm in enumerate(names)], axis=1) \
+    task = rigid_from_uniform(blocks[:, 0], p.task)
+    start = rigid_from_uniform(blocks[:, 1], p.start)
+    objs = np.stack([rigid_from_uniform(blocks[:, 2 + j], p.objects[nm]) for j, nm in enumerate(names)], axis=1) \
         if names else np.zeros((n, 0, 6))
-    noise = np.stack([_map_rigid(blocks[:, 2 + len(names) + k], seg_noise[k]) for k in range(n_segments)], axis=1)
+    noise = np.stack([rigid_from_uniform(blocks[:, 2 + len(names) + k], seg_noise[k]) for k in range(n_segments)], axis=1)
     scale = np.ones(n)
     if p.time_scale is not None and p.time_scale.sigma > 0:
         b = p.time_scale.bound if p.time_scale.bound is not None else min(2 * p.time_scale.sigma, 0.9)
-        scale = 1.0 + _truncnorm(u[:, -1], p.time_scale.sigma, b)
+        scale = 1.0 + truncnorm_from_uniform(u[:, -1], p.time_scale.sigma, b)
     return PerturbationBatch(seed=int(seed), index=np.arange(start_index, start_index + n), object_names=names,
                              objects=objs, goal_noise=noise, task=task, start=start, time_scale=scale)
 
@@ -187,34 +226,35 @@ def _pose_mats(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
     return m
 
 
-def _object_deltas(cfg: TaskConfig, pb: PerturbationBatch) -> dict[str, np.ndarray]:
+def _object_deltas(spec: PerturbSpec, pb: PerturbationBatch) -> dict[str, np.ndarray]:
     # World-frame delta of every perturbed object (about its own origin), and of the objects
     # that move with one.
     out = {}
     for nm in pb.object_names:
-        b = cfg.perturb.objects[nm]
-        out[nm] = delta_transform(pb.objects[:, pb.object_names.index(nm)], cfg.objects[nm].pose.matrix(), b.frame)
-    for nm, oc in cfg.objects.items():
-        if oc.moves_with is not None and oc.moves_with in out:
-            out[nm] = out[oc.moves_with]
+        b = spec.options.objects[nm]
+        out[nm] = delta_transform(pb.objects[:, pb.object_names.index(nm)], spec.object_poses[nm], b.frame)
+    for nm in spec.object_poses:
+        other = spec.moves_with.get(nm)
+        if other is not None and other in out:
+            out[nm] = out[other]
     return out
 
 
-def object_poses(cfg: TaskConfig, pb: PerturbationBatch) -> dict[str, np.ndarray]:
-    """World poses of every configured object in every demo: name -> (N, 4, 4)."""
-    task = _task_delta(cfg, pb)
-    deltas = _object_deltas(cfg, pb)
+def object_poses(spec: PerturbSpec, pb: PerturbationBatch) -> dict[str, np.ndarray]:
+    """World poses of every object of the task in every demo: name -> (N, 4, 4)."""
+    task = _task_delta(spec, pb)
+    deltas = _object_deltas(spec, pb)
     eye = np.tile(np.eye(4), (pb.n, 1, 1))
-    return {nm: task @ deltas.get(nm, eye) @ oc.pose.matrix() for nm, oc in cfg.objects.items()}
+    return {nm: task @ deltas.get(nm, eye) @ pose for nm, pose in spec.object_poses.items()}
 
 
-def _task_delta(cfg: TaskConfig, pb: PerturbationBatch) -> np.ndarray:
+def _task_delta(spec: PerturbSpec, pb: PerturbationBatch) -> np.ndarray:
     ref = np.eye(4)
-    ref[:3, 3] = cfg.perturb.task_origin
+    ref[:3, 3] = spec.options.task_origin
     return delta_transform(pb.task, ref, "world")
 
 
-def goals_from_perturbations(model: SkillModel, cfg: TaskConfig, pb: PerturbationBatch) -> Goals:
+def goals_from_perturbations(model: SkillModel, spec: PerturbSpec, pb: PerturbationBatch) -> Goals:
     """Per-segment goals for a perturbation batch.
 
     The goal of segment k, expert pose ``G_k``, tied to object ``o`` (or to the world), becomes
@@ -226,25 +266,25 @@ def goals_from_perturbations(model: SkillModel, cfg: TaskConfig, pb: Perturbatio
     n, k = pb.n, model.n_segments
     gp, gq = model.goal_poses()
     g = _pose_mats(gp, gq)  # (K, 4, 4)
-    task = _task_delta(cfg, pb)
+    task = _task_delta(spec, pb)
     poses = np.empty((n, k, 4, 4))
     prior = np.empty((n, k, 3, 3))
     start_ref = np.full((n, k, 3), np.nan)
     ori_ref = np.full((n, k, 4), np.nan)
     starts = model.demo.pos[model.bounds[:-1]]
     starts_q = model.demo.quat_xyzw[model.bounds[:-1]]
-    obj_delta = _object_deltas(cfg, pb)
+    obj_delta = _object_deltas(spec, pb)
     for j in range(k):
-        sc = cfg.segments[j] if j < len(cfg.segments) else None
-        nm = sc.object if sc is not None else None
+        nm = spec.segment_object(j)
+        gn = spec.noise(j)
         d = obj_delta.get(nm, np.tile(np.eye(4), (n, 1, 1)))
         moved = d @ g[j]
-        if sc is not None and sc.goal_noise is not None:
+        if gn is not None:
             # Noise rotates about the moved goal; "local" axes are the goal object's (or the goal's own).
             ref = moved.copy()
-            if sc.goal_noise.frame == "local" and nm:
-                ref[:, :3, :3] = (d @ cfg.objects[nm].pose.matrix())[:, :3, :3]
-            noise = delta_transform(pb.goal_noise[:, j], ref, sc.goal_noise.frame)
+            if gn.frame == "local" and nm:
+                ref[:, :3, :3] = (d @ spec.object_poses[nm])[:, :3, :3]
+            noise = delta_transform(pb.goal_noise[:, j], ref, gn.frame)
         else:
             noise = np.tile(np.eye(4), (n, 1, 1))
         poses[:, j] = task @ noise @ moved
@@ -258,7 +298,7 @@ def goals_from_perturbations(model: SkillModel, cfg: TaskConfig, pb: Perturbatio
         ori_ref[unturned, j] = starts_q[j]
     sp, sq = model.demo.pos[0], model.demo.quat_xyzw[0]
     s0 = _pose_mats(sp, sq)
-    sd = delta_transform(pb.start, s0, cfg.perturb.start.frame if cfg.perturb.start else "world")
+    sd = delta_transform(pb.start, s0, spec.options.start.frame if spec.options.start else "world")
     start = sd @ s0
     return Goals(
         pos=poses[..., :3, 3],

@@ -7,17 +7,19 @@ split points; long pauses (speed minima) can be added.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from ..demo import Demo, Segment, marks_to_indices
 from ..errors import FteError
+from ..options import options
 
 __all__ = ["SegmentOptions", "segment", "gripper_events", "pause_splits"]
 
 
-@dataclass(frozen=True)
+@options
 class SegmentOptions:
     """How to find split points.
 
@@ -41,9 +43,9 @@ class SegmentOptions:
     use_marks: bool = True
     gripper_events: bool = True
     gripper_threshold: float | None = None
-    pause_min_s: float | None = None
-    pause_speed_m_s: float = 0.01
-    min_samples: int = 8
+    pause_min_s: Annotated[float, Field(gt=0)] | None = None
+    pause_speed_m_s: Annotated[float, Field(gt=0)] = 0.01
+    min_samples: Annotated[int, Field(ge=3)] = 8
 
 
 def gripper_events(gripper: np.ndarray, threshold: float | None = None, min_range: float = 1e-3) -> np.ndarray:

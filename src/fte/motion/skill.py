@@ -10,19 +10,27 @@ velocity through the right Jacobian of SO(3)), and the gripper follows the exper
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 from scipy.spatial.transform import Rotation
 
 from ..demo import Demo, Segment, make_demo
 from ..errors import FteError
-from ..rotations import fix_quat_signs_batch, quat_exp_chart, quat_log_chart, right_jacobian_so3
+from ..options import options
+from ..rotations import (
+    fix_quat_signs_batch,
+    quat_exp_chart,
+    quat_log_chart,
+    right_jacobian_so3,
+)
 from .dmp import DMP, fit_dmp, forcing_transform, rollout
 
-__all__ = ["DMPOptions", "SegmentModel", "Goals", "SynthBatch", "SkillModel", "fit"]
+__all__ = ["DMPOptions", "SegmentModel", "Goals", "SynthBatch", "SkillModel", "fit", "concat_batches"]
 
 
-@dataclass(frozen=True)
+@options
 class DMPOptions:
     """DMP settings shared by all segments.
 
@@ -52,16 +60,16 @@ class DMPOptions:
         segment along a minimum-jerk ramp, instead of being taken up by the DMP's spring early.
     """
 
-    n_basis: int = 50
-    alpha_z: float = 25.0
-    beta_z: float | None = None
-    alpha_s: float = float(np.log(100.0))
-    ridge: float = 1e-10
-    fit_method: str = "trajectory"
-    scaling: str = "similarity"
-    min_chord_m: float = 0.01
-    min_chord_rad: float = 0.05
-    max_scale: float = 3.0
+    n_basis: Annotated[int, Field(ge=1, le=1000)] = 50
+    alpha_z: Annotated[float, Field(gt=0)] = 25.0
+    beta_z: Annotated[float, Field(gt=0)] | None = None
+    alpha_s: Annotated[float, Field(gt=0)] = float(np.log(100.0))
+    ridge: Annotated[float, Field(ge=0)] = 1e-10
+    fit_method: Literal["trajectory", "forcing"] = "trajectory"
+    scaling: Literal["similarity", "paper", "none"] = "similarity"
+    min_chord_m: Annotated[float, Field(ge=0)] = 0.01
+    min_chord_rad: Annotated[float, Field(ge=0)] = 0.05
+    max_scale: Annotated[float, Field(ge=1.0)] = 3.0
     spread_residual: bool = True
 
 
@@ -413,3 +421,22 @@ def _body_rates(t: np.ndarray, quat_xyzw: np.ndarray, i: int) -> np.ndarray:
     # Express it in the frame of sample i (the chart origin of the segment starting there).
     r_ai = (Rotation.from_quat(quat_xyzw[i]).inv() * Rotation.from_quat(quat_xyzw[a])).as_matrix()
     return r_ai @ omega_mid
+
+
+def concat_batches(parts: list[SynthBatch]) -> SynthBatch:
+    """Join batches rolled out from the same model."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def cat(name):
+        vals = [getattr(p.goals, name) for p in parts]
+        return None if vals[0] is None else np.concatenate(vals)
+
+    goals = Goals(cat("pos"), cat("quat_xyzw"), cat("rot_prior"), cat("start_pos"), cat("start_quat_xyzw"),
+                  cat("time_scale"), cat("start_ref"), cat("ori_ref"))
+    extras = {k: np.concatenate([p.extras[k] for p in parts]) for k in parts[0].extras}
+    return SynthBatch(
+        t=np.concatenate([p.t for p in parts]), pos=np.concatenate([p.pos for p in parts]),
+        quat_xyzw=np.concatenate([p.quat_xyzw for p in parts]),
+        gripper=np.concatenate([p.gripper for p in parts]), bounds=parts[0].bounds, goals=goals, extras=extras,
+    )

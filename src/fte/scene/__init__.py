@@ -1,5 +1,21 @@
-"""3DGS scenes: Gaussians, file formats, alignment, objects, the density field, rendering."""
+"""3DGS scenes: file-format-free geometry, density, objects, alignment, cameras and rendering.
 
-from .gaussians import SH_C0, GaussianScene
+Submodules load on first attribute access (``fte.scene.render.get_renderer``).
+"""
 
-__all__ = ["GaussianScene", "SH_C0"]
+from __future__ import annotations
+
+import importlib
+
+_SUBMODULES = {"align", "cameras", "density", "gripper", "layers", "objects", "obstacles", "plant", "procedural",
+               "render", "transform"}
+
+__all__ = sorted(_SUBMODULES)
+
+
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        mod = importlib.import_module(f"fte.scene.{name}")
+        globals()[name] = mod
+        return mod
+    raise AttributeError(f"module 'fte.scene' has no attribute {name!r}")

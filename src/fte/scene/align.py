@@ -63,8 +63,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..errors import FteError, input_error
+from ..gaussians import GaussianScene
 from ..io.atomic import atomic_path
-from .gaussians import GaussianScene
 from .transform import Sim3
 
 __all__ = [

@@ -67,8 +67,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import FteError, input_error
+from ..gaussians import GaussianScene
 from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
-from .gaussians import GaussianScene
 
 __all__ = [
     "DensityIndex",

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .gaussians import GaussianScene
+from ..gaussians import GaussianScene
 from .transform import Sim3, transform_scene
 
 __all__ = ["GripperModel", "procedural_gripper"]

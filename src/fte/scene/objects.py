@@ -3,7 +3,7 @@
 An :class:`ObjectScene` holds the static part of a scene (in the world frame, i.e. the robot base
 frame once aligned) and a tuple of :class:`SceneObject` s, each a set of Gaussians in the object's
 own frame with its ``world_from_object`` pose at capture time. :meth:`ObjectScene.compose` places
-every object at a (new) pose and returns one :class:`~fte.scene.gaussians.GaussianScene` whose
+every object at a (new) pose and returns one :class:`~fte.gaussians.GaussianScene` whose
 ``labels`` / ``label_names`` name the object each Gaussian belongs to, ready for rendering or for
 :class:`~fte.scene.density.DensityField` (see :meth:`ObjectScene.density_field`, which indexes each
 movable object in its own frame so that moving it rebuilds nothing).
@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import FteError, input_error
-from .gaussians import GaussianScene
+from ..gaussians import GaussianScene
 from .transform import Sim3, transform_scene
 
 __all__ = [

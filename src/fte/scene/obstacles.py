@@ -33,8 +33,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ..gaussians import GaussianScene
 from .density import DensityIndex, build_density_index
-from .gaussians import GaussianScene
 
 __all__ = ["reduce_gaussians", "obstacle_index", "from_power_sum", "INFLATE_PER_RADIUS", "DEFAULT_POWER"]
 

@@ -1,8 +1,6 @@
-"""Procedural 3DGS scenes: Gaussian splats of simple shapes, and the built-in examples' scenes.
+"""Procedural 3DGS shapes: Gaussian splats of boxes, cylinders, planes, spheres, bowls and mugs.
 
-Shapes
-------
-Each ``*_gaussians`` function returns a :class:`~fte.scene.gaussians.GaussianScene` in the
+Each ``*_gaussians`` function returns a :class:`~fte.gaussians.GaussianScene` in the
 object's own frame, with the origin at the centre of the object's bounding box / cylinder (the
 convention of the example configs, whose ``pose.pos`` is the object centre: a 5 cm cube on a
 table at z = 0 has its pose at z = 0.025) and +z up. The Gaussians are flat surface elements
@@ -13,34 +11,23 @@ closed, opaque surface and its density field is a thin shell at the surface. Opa
 colour is SH degree 0 from ``color`` with a little per-Gaussian variation drawn from ``seed``
 (``texture="noise"``) or a wood grain (``texture="wood"``, for table tops).
 
-Scenes
-------
-:func:`build_example_scene` turns a :class:`~fte.config.TaskConfig`'s ``objects`` into an
-:class:`~fte.scene.objects.ObjectScene` (static background + movable objects), with the shared
-real capture of a houseplant (:func:`place_plant`) standing on the table as an obstacle.
+The built-in examples' scenes are assembled from these in :mod:`fte.task.example_scene`; the
+real houseplant capture is :mod:`fte.scene.plant`.
 
 Units are metres; frames as in DESIGN.md (robot base frame, z up).
 """
 
 from __future__ import annotations
 
-import functools
-import os
-import zlib
-from collections.abc import Mapping, Sequence
-from dataclasses import replace
-from importlib import resources
-from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import input_error
-from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
-from .gaussians import SH_C0, GaussianScene
-from .objects import ObjectScene, SceneObject, as_rigid_pose, empty_scene
-from .transform import Sim3, normalize_capture, transform_scene
+from ..gaussians import SH_C0, GaussianScene
+from ..rotations import xyzw_to_wxyz
 
 __all__ = [
     "box_gaussians",
@@ -50,29 +37,13 @@ __all__ = [
     "bowl_gaussians",
     "mug_gaussians",
     "wood_colors",
-    "plant_path",
-    "load_plant",
-    "place_plant",
-    "build_example_scene",
-    "object_gaussians",
-    "DEFAULT_PLANT_POSITIONS",
-    "STYLES",
+    "quats_from_normals",
     "TEXTURES",
 ]
 
 #: Per-Gaussian colour schemes: ``"noise"`` (small random variation), ``"wood"`` (grain and
 #: planks), ``"none"`` (flat colour).
 TEXTURES = ("noise", "wood", "none")
-
-#: Default (x, y) of the plant on the table per built-in example, m (robot base frame). Chosen so
-#: the plant stands where the expert's motion passes (push-pick-place: beside the carry from the
-#: box to the bowl; sweep: between the sponge's carry path and the cup, near the spill; write-a:
-#: off the board, in the far corner), without touching any object at its configured pose.
-DEFAULT_PLANT_POSITIONS: dict[str, tuple[float, float]] = {
-    "push-pick-place": (0.58, -0.12),
-    "sweep": (0.59, 0.10),
-    "write-a": (0.78, 0.30),
-}
 
 _TANGENT_RATIO = 0.55   # surfel std along the surface / spacing: overlapping, no holes
 _THICKNESS_RATIO = 0.1  # surfel std along the normal / spacing (default)
@@ -91,7 +62,7 @@ def _check_spacing(who: str, spacing: float) -> float:
     return h
 
 
-def _positive(who: str, field: str, v: Any) -> float:
+def positive_number(who: str, field: str, v: Any) -> float:
     x = float(v)
     if not (np.isfinite(x) and x > 0):
         raise input_error(who, field, f"expected a positive length in m, got {v!r}")
@@ -165,7 +136,7 @@ def _disk(rng, r0: float, r1: float, z: float, up: bool, h: float, jitter: float
     return _revolve(rng, rq, zq, 0 * one, one if up else -one, h, jitter)
 
 
-def _quats_from_normals(n: np.ndarray, rng) -> np.ndarray:
+def quats_from_normals(n: np.ndarray, rng) -> np.ndarray:
     """Unit wxyz quaternions whose local z axis is ``n`` (N, 3), with a random twist about it.
 
     The local x axis is a random direction in the tangent plane: it does not change an
@@ -253,8 +224,8 @@ def _surfels(who: str, points: np.ndarray, normals: np.ndarray | None, color: An
         quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         scales = np.full((n, 3), t)
     else:
-        quats = _quats_from_normals(normals, rng)
-        th = _THICKNESS_RATIO * spacing if thickness is None else _positive(who, "thickness", thickness)
+        quats = quats_from_normals(normals, rng)
+        th = _THICKNESS_RATIO * spacing if thickness is None else positive_number(who, "thickness", thickness)
         scales = np.tile([t, t, th], (n, 1))
     if texture == "wood":
         rgb = wood_colors(points, base, rng)
@@ -406,7 +377,7 @@ def cylinder_gaussians(radius: float, height: float, color: Sequence[float] = (0
     {style}
     """
     who = "cylinder_gaussians"
-    r, hh = _positive(who, "radius", radius), _positive(who, "height", height)
+    r, hh = positive_number(who, "radius", radius), positive_number(who, "height", height)
     h = _check_spacing(who, spacing)
     rng = np.random.default_rng(seed)
     parts = [_profile_piece(rng, [r, r], [-hh / 2, hh / 2], h, 0.15, outward=True)]
@@ -482,7 +453,7 @@ def sphere_gaussians(radius: float, color: Sequence[float] = (0.6, 0.6, 0.6), *,
     {style}
     """
     who = "sphere_gaussians"
-    r = _positive(who, "radius", radius)
+    r = positive_number(who, "radius", radius)
     h = _check_spacing(who, spacing)
     rng = np.random.default_rng(seed)
     n = max(4, int(np.ceil(4 * np.pi * r * r / (h * h))))
@@ -525,8 +496,8 @@ def bowl_gaussians(radius: float, height: float, color: Sequence[float] = (0.85,
     {style}
     """
     who = "bowl_gaussians"
-    R, H = _positive(who, "radius", radius), _positive(who, "height", height)
-    w = _positive(who, "wall_m", wall_m)
+    R, H = positive_number(who, "radius", radius), positive_number(who, "height", height)
+    w = positive_number(who, "wall_m", wall_m)
     if w >= min(R, H) / 2:
         raise input_error(who, "wall_m", f"expected a wall thinner than half the radius and height, got {w}")
     if not 0 < base_ratio < 1:
@@ -573,8 +544,8 @@ def mug_gaussians(radius: float, height: float, color: Sequence[float] = (0.2, 0
     {style}
     """
     who = "mug_gaussians"
-    R, H = _positive(who, "radius", radius), _positive(who, "height", height)
-    w = _positive(who, "wall_m", wall_m)
+    R, H = positive_number(who, "radius", radius), positive_number(who, "height", height)
+    w = positive_number(who, "wall_m", wall_m)
     if w >= min(R, H) / 2:
         raise input_error(who, "wall_m", f"expected a wall thinner than half the radius and height, got {w}")
     h = _check_spacing(who, spacing)
@@ -587,8 +558,8 @@ def mug_gaussians(radius: float, height: float, color: Sequence[float] = (0.2, 0
         _disk(rng, R - w, R, H / 2, True, h, 0.15),          # rim
     ]
     if handle:
-        rh = 0.3 * H if handle_radius_m is None else _positive(who, "handle_radius_m", handle_radius_m)
-        rt = max(0.004, 0.05 * H) if handle_tube_m is None else _positive(who, "handle_tube_m", handle_tube_m)
+        rh = 0.3 * H if handle_radius_m is None else positive_number(who, "handle_radius_m", handle_radius_m)
+        rt = max(0.004, 0.05 * H) if handle_tube_m is None else positive_number(who, "handle_tube_m", handle_tube_m)
         ht = min(h, 2 * np.pi * rt / 8)  # at least 8 surfels round the tube, so it looks round
         x0, z0 = R - 0.2 * rh, 0.05 * H
         nt, nphi = max(3, int(np.ceil(np.pi * rh / ht))), max(6, int(np.ceil(2 * np.pi * rt / ht)))
@@ -610,397 +581,3 @@ def mug_gaussians(radius: float, height: float, color: Sequence[float] = (0.2, 0
     return _surfels(who, pts, nrm, color, spacing=h, thickness=thickness, opacity=opacity,
                     color_jitter=color_jitter, texture=texture, rng=rng, shading=shading,
                     occlusion=_cavity_occlusion(pts, inside, parts, H))
-
-
-# ----------------------------------------------------------------------------------------------
-# the plant (a real capture)
-# ----------------------------------------------------------------------------------------------
-
-
-def plant_path() -> Path:
-    """Path of the packaged houseplant capture, ``fte/examples/assets/plant.splat``.
-
-    "Houseplant" by Marcel Padilla (marcelpadilla/splats), CC-BY-4.0: see ``PLANT_LICENSE.txt``
-    beside it; keep that attribution with anything made from it.
-    """
-    p = resources.files("fte.examples").joinpath("assets", "plant.splat")
-    return Path(str(p))
-
-
-@functools.lru_cache(maxsize=4)
-def _unit_plant(path: str, mtime_ns: int, size: int, up: tuple[float, float, float]):
-    from ..io.splat import read_scene
-
-    raw = read_scene(path)
-    # Upright, base at z = 0, 1 m tall; a height is then a plain scale.
-    sim, g = normalize_capture(raw, up=up, target_height_m=1.0, base_at_origin=True)
-    # normalize_capture centres the whole plant's box, which the leaves skew; a plant stands on
-    # its pot, so centre the footprint instead: the opaque Gaussians of the bottom 5 %.
-    foot = (g.opacities >= 0.3) & (g.means[:, 2] < 0.05)
-    if foot.sum() >= 20:
-        lo, hi = np.quantile(g.means[foot, :2].astype(np.float64), [0.02, 0.98], axis=0)
-        shift = Sim3(1.0, None, (-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, 0.0))
-        g = replace(g, means=shift.apply(g.means).astype(np.float32))
-        sim = shift.compose(sim)
-    return sim, g
-
-
-def load_plant(path: str | os.PathLike | None = None, *, height_m: float = 0.3,
-               up: Sequence[float] = (0.0, -1.0, 0.0), max_gaussians: int | None = None,
-               min_opacity: float = 0.0) -> GaussianScene:
-    """The houseplant capture, upright (+z), ``height_m`` tall, base centre at the origin.
-
-    Parameters
-    ----------
-    path : path-like, optional
-        A capture of a plant (or any object) in any supported format; default :func:`plant_path`.
-    height_m : float, m
-        Height of the robust extent (1 % to 99 % quantiles of the opaque Gaussians' centres, see
-        :func:`~fte.scene.transform.normalize_capture`); its bottom is at z = 0, and the centre
-        of the pot's footprint (the opaque Gaussians of the bottom 5 %) at x = y = 0.
-    up : (3,)
-        The capture's up axis (the shared plant: -y).
-    max_gaussians : int, optional
-        Keep at most this many Gaussians: those of largest ``opacity * s_1 * s_2`` (their two
-        largest scales: what they cover on screen and add to the density), so the plant keeps its
-        silhouette while fine, faint detail goes first. The size is measured on the full capture.
-    min_opacity : float
-        Also drop Gaussians fainter than this.
-
-    Returns
-    -------
-    GaussianScene
-        Object frame of the plant (m), unlabelled. The normalised capture is cached per process
-        (read once: about 0.1 s).
-    """
-    who = "load_plant"
-    p = Path(plant_path() if path is None else path)
-    if not p.is_file():
-        raise input_error(p, None, "no such plant capture")
-    h = _positive(who, "height_m", height_m)
-    u = tuple(float(x) for x in np.asarray(up, dtype=np.float64).reshape(-1))
-    if len(u) != 3:
-        raise input_error(who, "up", f"expected a 3-vector, got {up!r}")
-    st = p.stat()
-    _, unit = _unit_plant(str(p.resolve()), st.st_mtime_ns, st.st_size, u)
-    keep = np.ones(unit.n, bool) if min_opacity <= 0 else unit.opacities >= min_opacity
-    idx = np.flatnonzero(keep)
-    if max_gaussians is not None:
-        k = int(max_gaussians)
-        if k < 1:
-            raise input_error(who, "max_gaussians", f"expected a positive count, got {max_gaussians!r}")
-        if k < len(idx):
-            s = np.sort(unit.scales[idx].astype(np.float64), axis=1)
-            score = unit.opacities[idx] * s[:, 1] * s[:, 2]
-            idx = np.sort(idx[np.argpartition(-score, k - 1)[:k]])
-    return GaussianScene(
-        means=(unit.means[idx] * np.float32(h)).astype(np.float32),
-        quats_wxyz=unit.quats_wxyz[idx].copy(),
-        scales=(unit.scales[idx] * np.float32(h)).astype(np.float32),
-        opacities=unit.opacities[idx].copy(),
-        sh=unit.sh[idx].copy(),
-    )
-
-
-def _yaw_pose(position: Sequence[float], yaw: float) -> np.ndarray:
-    m = np.eye(4)
-    c, s = np.cos(yaw), np.sin(yaw)
-    m[:2, :2] = [[c, -s], [s, c]]
-    m[:3, 3] = position
-    return m
-
-
-def place_plant(height_m: float = 0.3, position: Sequence[float] = (0.56, -0.13, 0.0), yaw: float = 0.0, *,
-                path: str | os.PathLike | None = None, max_gaussians: int | None = None,
-                min_opacity: float = 0.0, pose: Any = None, name: str = "plant", role: str = "obstacle",
-                movable: bool = False, up: Sequence[float] = (0.0, -1.0, 0.0)) -> SceneObject:
-    """The houseplant as a scene object standing on a table.
-
-    Parameters
-    ----------
-    height_m : float, m
-    position : (3,) m
-        Where the base centre of the pot stands (x, y on the table, z = the table top).
-    yaw : float, rad
-        Turn about +z.
-    path, max_gaussians, min_opacity, up
-        See :func:`load_plant`.
-    pose : (4, 4), optional
-        ``world_from_plant`` (base centre frame); overrides ``position`` and ``yaw``.
-    name, role, movable
-        Of the returned object (default: ``"plant"``, an obstacle that stays where it is).
-
-    Returns
-    -------
-    SceneObject
-        Gaussians in the plant frame (base centre at the origin, +z up), ``pose`` on the table.
-    """
-    who = "place_plant"
-    if pose is None:
-        pos = np.asarray(position, dtype=np.float64)
-        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-            raise input_error(who, "position", f"expected (x, y, z) in m, got {position!r}")
-        if not np.isfinite(yaw):
-            raise input_error(who, "yaw", f"expected an angle in rad, got {yaw!r}")
-        pose = _yaw_pose(pos, float(yaw))
-    g = load_plant(path, height_m=height_m, up=up, max_gaussians=max_gaussians, min_opacity=min_opacity)
-    return SceneObject(name, g, as_rigid_pose(pose, f"{who}: pose"), role, movable)
-
-
-# ----------------------------------------------------------------------------------------------
-# scenes of task configs
-# ----------------------------------------------------------------------------------------------
-
-#: Styles :func:`object_gaussians` knows; ``"auto"`` picks one from the shape and the name.
-STYLES = ("box", "cylinder", "plane", "sphere", "table", "bowl", "mug", "spill")
-
-
-def _auto_style(name: str, shape: str) -> str:
-    n = name.lower()
-    if shape == "box" and "table" in n:
-        return "table"
-    if shape == "cylinder" and "bowl" in n:
-        return "bowl"
-    if shape == "cylinder" and ("cup" in n or "mug" in n):
-        return "mug"
-    if shape == "plane" and ("spill" in n or "stain" in n or "puddle" in n):
-        return "spill"
-    return shape
-
-
-def _blob_mask(rng, u: np.ndarray, v: np.ndarray, a: float, b: float) -> np.ndarray:
-    """Inside an irregular blob (a wobbly ellipse) filling most of the ``2a x 2b`` rectangle."""
-    th = np.arctan2(v / b, u / a)
-    rr = np.hypot(u / a, v / b)
-    ph = rng.uniform(0, 2 * np.pi, 3)
-    edge = 0.86 + 0.07 * np.sin(3 * th + ph[0]) + 0.05 * np.sin(5 * th + ph[1]) + 0.02 * np.sin(9 * th + ph[2])
-    return rr <= edge
-
-
-def object_gaussians(name: str, oc: Any, *, style: str = "auto", spacing: float = 0.005,
-                     table_spacing: float = 0.008, seed: int | np.random.Generator = 0) -> GaussianScene:
-    """The Gaussians of one configured object (:class:`fte.config.ObjectConfig`), in its frame.
-
-    Parameters
-    ----------
-    name : str
-        The object's name (used to pick a style and in messages).
-    oc : ObjectConfig
-        ``shape`` and ``size_m`` (box: edge lengths; cylinder / bowl / mug: (diameter x,
-        diameter y, height), an elliptic section stretched from a circle of the larger diameter;
-        sphere: diameters; plane: (x, y, thickness)) and ``color``.
-    style : str
-        One of :data:`STYLES` or ``"auto"``: a box named like a table gets a wood top (no bottom
-        face, ``table_spacing``), a cylinder named like a bowl a bowl, like a cup or mug a mug
-        (handle on the object's +x), a plane named like a spill an irregular outline.
-    spacing, table_spacing : float, m
-    seed : int or Generator
-
-    Returns
-    -------
-    GaussianScene
-        Origin at the centre of the object's bounding box (``oc.pose.pos`` is that centre).
-    """
-    who = f"objects.{name}"
-    shape = oc.shape
-    if shape == "none":
-        raise input_error(who, "shape", "is 'none': nothing to build")
-    st = _auto_style(name, shape) if style == "auto" else style
-    if st not in STYLES:
-        raise input_error(who, "style", f"expected one of {STYLES} or 'auto', got {style!r}")
-    size = np.asarray(oc.size_m, dtype=np.float64)
-    need = size[:2] if st in ("plane", "spill") else size
-    if not np.all(need > 0):
-        raise input_error(who, "size_m", f"expected positive sizes for a {shape}, got {list(oc.size_m)}")
-    rng = np.random.default_rng(seed)
-    color = oc.color
-    kw = dict(spacing=spacing, seed=rng)
-    if st == "table":
-        return box_gaussians(size, color, faces=("+x", "-x", "+y", "-y", "+z"), texture="wood",
-                             spacing=table_spacing, seed=rng)
-    if st == "box":
-        return box_gaussians(size, color, **kw)
-    if st == "plane":
-        return plane_gaussians(size[:2], color, thickness_m=max(size[2], 0.0), **kw)
-    if st == "spill":
-        g = plane_gaussians(size[:2], color, thickness_m=max(size[2], 0.0), color_jitter=0.06, opacity=0.95,
-                            spacing=min(spacing, 0.004), seed=rng)
-        m = _blob_mask(rng, g.means[:, 0], g.means[:, 1], size[0] / 2, size[1] / 2)
-        return g.subset(m)
-    if st == "sphere":
-        d = size.max()
-        g = sphere_gaussians(d / 2, color, **kw)
-    else:
-        d = max(size[0], size[1])
-        if st == "bowl":
-            g = bowl_gaussians(d / 2, size[2], color, **kw)
-        elif st == "mug":
-            g = mug_gaussians(d / 2, size[2], color, **kw)
-        else:
-            g = cylinder_gaussians(d / 2, size[2], color, **kw)
-    stretch = size / np.array([d, d, d if st == "sphere" else size[2]])
-    if np.allclose(stretch, 1.0):
-        return g
-    return _stretch(g, stretch)
-
-
-def _stretch(g: GaussianScene, f: np.ndarray) -> GaussianScene:
-    """Scale the shape by ``f`` per axis (an ellipse from a circle), re-orienting surfels.
-
-    Centres scale by ``f``; a surfel's normal ``n`` becomes ``n / f`` (normalised) and its
-    tangent scales are kept: exact for the centres, close enough for the look.
-    """
-    rot = Rotation.from_quat(wxyz_to_xyzw(g.quats_wxyz.astype(np.float64)))
-    n = rot.apply(np.array([0.0, 0.0, 1.0])) / f
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    iso = np.abs(g.scales[:, 2] - g.scales[:, 0]) < 1e-9   # volume Gaussians keep their orientation
-    q = _quats_from_normals(n, np.random.default_rng(0))
-    q[iso] = g.quats_wxyz[iso]
-    return replace(g, means=(g.means * f).astype(np.float32), quats_wxyz=q.astype(np.float32))
-
-
-def _movable_names(cfg: Any) -> set[str]:
-    names = {nm for nm, oc in cfg.objects.items() if oc.role in ("manipulated", "target")}
-    names |= {s.object for s in cfg.segments if s.object}
-    names |= set(cfg.perturb.objects)
-    names |= {nm for nm, oc in cfg.objects.items() if getattr(oc, "moves_with", None)}
-    if cfg.writing is not None and cfg.writing.object:
-        names.add(cfg.writing.object)
-    return names
-
-
-def _table_top(cfg: Any) -> tuple[float, np.ndarray, np.ndarray]:
-    """Top z, centre (3,) and size (3,) of the config's table (a flat default without one)."""
-    oc = cfg.objects.get("table")
-    if oc is None or oc.shape != "box":
-        return 0.0, np.array([0.55, 0.0, -0.02]), np.array([0.8, 1.0, 0.04])
-    c, s = np.asarray(oc.pose.pos, float), np.asarray(oc.size_m, float)
-    return float(c[2] + s[2] / 2), c, s
-
-
-def _plant_pose(cfg: Any, plant_pose: Any, z_top: float, yaw: float) -> np.ndarray | None:
-    if plant_pose is not None:
-        a = np.asarray(plant_pose, dtype=np.float64)
-        if a.shape == (4, 4):
-            return as_rigid_pose(a, "build_example_scene: plant_pose")
-        if a.shape == (2,):
-            return _yaw_pose((a[0], a[1], z_top), yaw)
-        if a.shape == (3,):
-            return _yaw_pose(a, yaw)
-        raise input_error("build_example_scene", "plant_pose",
-                          f"expected (x, y), (x, y, z) or a (4, 4) pose, got shape {a.shape}")
-    if "plant" in cfg.objects:
-        return cfg.objects["plant"].pose.matrix()
-    xy = DEFAULT_PLANT_POSITIONS.get(cfg.name)
-    if xy is None:
-        return None
-    return _yaw_pose((xy[0], xy[1], z_top), yaw)
-
-
-def _seed_for(seed: int, name: str) -> np.random.Generator:
-    # Per object, from (seed, name): an object looks the same whatever else is in the config.
-    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]))
-
-
-def build_example_scene(cfg: Any, *, plant: bool | Mapping[str, Any] | None = None, plant_pose: Any = None,
-                        spacing: float = 0.005, table_spacing: float = 0.008,
-                        styles: Mapping[str, str] | None = None, floor: bool | float = False,
-                        wall: bool | float = False, label_static: bool = True, seed: int = 0) -> ObjectScene:
-    """The procedural scene of a task config: its objects as Gaussians, and a real plant.
-
-    Parameters
-    ----------
-    cfg : fte.config.TaskConfig
-        Its ``objects`` (``shape != "none"``) are built with :func:`object_gaussians` at
-        ``pose`` (the object centre). Objects with role ``"manipulated"`` or ``"target"``, or
-        that a segment, ``perturb.objects`` or ``writing.object`` refers to, become movable
-        :class:`SceneObject` s (frame = their config pose); the rest (table, clutter, obstacles)
-        are baked into the static background.
-    plant : bool or mapping or None
-        Add the houseplant capture (:func:`place_plant`): None (default) where the config has an
-        object named ``"plant"`` (or ``plant_pose`` is given), ``True`` with defaults, ``False`` not,
-        or a mapping of :func:`place_plant` arguments (``height_m``, ``yaw``, ``max_gaussians``,
-        ``min_opacity``, ``path``, ``movable``). It is an obstacle SceneObject named ``"plant"``
-        (``movable=False``: it goes into the static density layer).
-    plant_pose : (x, y), (x, y, z) or (4, 4), optional
-        Where the plant's base centre stands (z defaults to the table top). Default: the pose of
-        an object named ``"plant"`` in ``cfg.objects`` if there is one (its ``pose.pos`` is the
-        base centre; a positive ``size_m[2]`` sets the height), else
-        :data:`DEFAULT_PLANT_POSITIONS` for the built-in examples (no plant for other tasks).
-    spacing, table_spacing : float, m
-        Surfel spacing of the objects and of the table.
-    styles : mapping name -> style, optional
-        Override :func:`object_gaussians`'s automatic style per object.
-    floor : bool or float
-        Add a grey floor 3 m x 3 m under the table (``True``: 0.72 m below the table top; a
-        float: its z).
-    wall : bool or float
-        Add a light back wall facing the robot (``True``: 0.35 m beyond the table's far edge in
-        +x; a float: its x).
-    label_static : bool
-        Label the background's Gaussians with their object's name (``"table"``, ...).
-    seed : int
-        Texture and jitter; each object's randomness comes from (seed, its name).
-
-    Returns
-    -------
-    ObjectScene
-    """
-    who = "build_example_scene"
-    styles = dict(styles or {})
-    bad = sorted(set(styles) - set(cfg.objects))
-    if bad:
-        raise input_error(who, "styles", f"unknown objects {bad}; objects: {sorted(cfg.objects)}")
-    movable = _movable_names(cfg)
-    z_top, t_c, t_s = _table_top(cfg)
-    static_parts: list[GaussianScene] = []
-    objects: list[SceneObject] = []
-    for name, oc in cfg.objects.items():
-        if name == "plant" or oc.shape == "none":
-            continue
-        g = object_gaussians(name, oc, style=styles.get(name, "auto"), spacing=spacing,
-                             table_spacing=table_spacing, seed=_seed_for(seed, name))
-        pose = oc.pose.matrix()
-        if name in movable:
-            objects.append(SceneObject(name, g, pose, oc.role, True))
-        else:
-            placed = SceneObject(name, g, pose, oc.role, False).placed()
-            static_parts.append(placed if label_static else replace(placed, labels=np.full(placed.n, -1, np.int32),
-                                                                    label_names=()))
-    if floor is not False:
-        fz = z_top - 0.72 if floor is True else float(floor)
-        g = plane_gaussians((3.0, 3.0), (0.42, 0.42, 0.44), thickness_m=0.0, spacing=0.02, color_jitter=0.05,
-                            seed=_seed_for(seed, "floor"))
-        g = transform_scene(g, Sim3(1.0, None, (t_c[0], t_c[1], fz)))
-        static_parts.append(replace(g, labels=np.zeros(g.n, np.int32), label_names=("floor",))
-                            if label_static else g)
-    if wall is not False:
-        wx = t_c[0] + t_s[0] / 2 + 0.35 if wall is True else float(wall)
-        fz = z_top - 0.72
-        zh = 1.2
-        g = plane_gaussians((zh + (z_top - fz), 3.0), (0.86, 0.85, 0.82), thickness_m=0.0, spacing=0.02,
-                            color_jitter=0.02, seed=_seed_for(seed, "wall"))
-        # The sheet's +z normal turned to -x (facing the robot); its local x runs along world z.
-        r = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
-        g = transform_scene(g, Sim3(1.0, r, (wx, t_c[1], fz + (zh + (z_top - fz)) / 2)))
-        static_parts.append(replace(g, labels=np.zeros(g.n, np.int32), label_names=("wall",))
-                            if label_static else g)
-    if plant is None:
-        # Default: a plant where the config puts one (an object named "plant").
-        plant = "plant" in cfg.objects or plant_pose is not None
-    if plant is not False:
-        opts = {} if plant is True else dict(plant)
-        allowed = {"height_m", "yaw", "max_gaussians", "min_opacity", "path", "movable", "up"}
-        bad = sorted(set(opts) - allowed)
-        if bad:
-            raise input_error(who, "plant", f"unknown options {bad}; expected some of {sorted(allowed)}")
-        yaw = float(opts.pop("yaw", 0.0))
-        if "plant" in cfg.objects and plant_pose is None and "height_m" not in opts \
-                and cfg.objects["plant"].size_m[2] > 0:
-            opts["height_m"] = cfg.objects["plant"].size_m[2]
-        pose = _plant_pose(cfg, plant_pose, z_top, yaw)
-        if pose is not None:
-            role = cfg.objects["plant"].role if "plant" in cfg.objects else "obstacle"
-            objects.append(place_plant(pose=pose, role=role, **opts))
-    background = GaussianScene.concat(static_parts) if static_parts else empty_scene()
-    return ObjectScene(background, tuple(objects))

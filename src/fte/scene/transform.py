@@ -3,7 +3,7 @@
 A :class:`Sim3` maps ``x -> s R x + t``. Applied to a Gaussian scene it moves the means,
 turns each Gaussian's orientation by ``R`` (``q' = R * q``, quaternions wxyz), multiplies
 the scales by ``s`` (so covariances become ``s^2 R Sigma R^T``) and rotates the SH colour
-coefficients by ``R`` (see :func:`fte.scene.sh.rotate_sh`), so view-dependent colour turns
+coefficients by ``R`` (see :func:`fte.sh.rotate_sh`), so view-dependent colour turns
 with the object.
 """
 
@@ -16,9 +16,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import FteError, input_error
+from ..gaussians import GaussianScene
 from ..rotations import minimal_rotation, wxyz_to_xyzw, xyzw_to_wxyz
-from .gaussians import GaussianScene
-from .sh import rotate_sh as _rotate_sh
+from ..sh import rotate_sh as _rotate_sh
 
 __all__ = ["Sim3", "transform_scene", "normalize_capture"]
 

@@ -18,8 +18,8 @@ from .cpu import RenderResult
 from .cpu import render as render_cpu
 
 if TYPE_CHECKING:  # pragma: no cover
+    from ...gaussians import GaussianScene
     from ..cameras import Camera
-    from ..gaussians import GaussianScene
 
 __all__ = ["RenderResult", "get_renderer", "available_renderers", "render_cpu", "render_scene"]
 

@@ -67,8 +67,8 @@ from ...errors import input_error
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:  # pragma: no cover
+    from ...gaussians import GaussianScene
     from ..cameras import Camera
-    from ..gaussians import GaussianScene
 
 __all__ = [
     "RenderResult",
@@ -780,7 +780,7 @@ def render(
 
 
 def render_scene(scene: "GaussianScene", camera: "Camera", **kw) -> RenderResult:
-    """Render a :class:`~fte.scene.gaussians.GaussianScene` into a :class:`~fte.scene.cameras.Camera`.
+    """Render a :class:`~fte.gaussians.GaussianScene` into a :class:`~fte.scene.cameras.Camera`.
 
     Keyword arguments go to :func:`render` (``background``, ``near``, ``far``, ``sh_degree``).
     """

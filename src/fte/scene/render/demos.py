@@ -14,14 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ...config import CameraConfig, TaskConfig
 from ...errors import FteError
+from ...gaussians import GaussianScene
+from ...options import Bounded, draw_rigid
 from ..cameras import Camera
-from ..gaussians import GaussianScene
-from ..gripper import GripperModel, procedural_gripper
+from ..gripper import GripperModel
 from ..transform import Sim3, transform_scene
 
-__all__ = ["CameraRig", "DemoRenderer", "build_cameras", "camera_perturbations"]
+__all__ = ["CameraRig", "DemoRenderer", "camera_perturbations"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,51 +34,32 @@ class CameraRig:
         Nominal cameras; a wrist camera's ``viewmat`` is ``camera_from_end_effector``.
     wrist : tuple of bool
         Which cameras ride on the end effector.
-    configs : tuple of CameraConfig
+    perturb : tuple of (Bounded or None)
+        Per camera, the per-demo viewpoint change (scene cameras).
+    jitter : tuple of (Bounded or None)
+        Per camera, the per-frame noise on top.
     """
 
     cameras: tuple[Camera, ...]
     wrist: tuple[bool, ...]
-    configs: tuple[CameraConfig, ...]
+    perturb: tuple[Bounded | None, ...]
+    jitter: tuple[Bounded | None, ...]
 
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.cameras)
 
 
-def build_cameras(cfg: TaskConfig) -> CameraRig:
-    """The task's cameras from its config."""
-    cams, wrist = [], []
-    for c in cfg.cameras:
-        if c.intrinsics is not None:
-            fx, fy, cx, cy = c.intrinsics
-            k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        else:
-            f = 0.5 * c.height / np.tan(np.radians(c.fov_y_deg) / 2)
-            k = np.array([[f, 0, c.width / 2], [0, f, c.height / 2], [0, 0, 1.0]])
-        if c.mount == "world" and c.look_at is not None:
-            cam = Camera.look_at(c.look_at.eye, c.look_at.target, c.look_at.up, width=c.width, height=c.height, K=k,
-                                 name=c.name)
-        else:
-            pose = c.pose.matrix() if c.pose is not None else np.eye(4)
-            cam = Camera(K=k, viewmat=np.linalg.inv(pose), height=c.height, width=c.width, name=c.name)
-        cams.append(cam)
-        wrist.append(c.mount == "wrist")
-    return CameraRig(tuple(cams), tuple(wrist), tuple(cfg.cameras))
-
-
-def camera_perturbations(cfg: TaskConfig, seed: int, index: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def camera_perturbations(rig: CameraRig, seed: int, index: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per camera, this demo's viewpoint change ``(trans (3,), rotvec (3,))`` (m, rad).
 
     Drawn from the demo's own generator stream for cameras, so it never changes the motion's
     perturbations, and the same for every frame of the demo.
     """
-    from ...motion.perturb import _draw_rigid
-
     rng = np.random.default_rng([int(seed), int(index), 0xCA])
     out = []
-    for c in cfg.cameras:
-        raw = _draw_rigid(rng, c.perturb)
+    for b in rig.perturb:
+        raw = draw_rigid(rng, b)
         out.append((raw[:3], raw[3:]))
     return out
 
@@ -88,30 +69,28 @@ class DemoRenderer:
 
     Parameters
     ----------
-    cfg : TaskConfig
-    scene : fte.scene.setup.TaskScene
-    renderer : {"auto", "cpu", "gsplat"}, optional
-        Overrides ``cfg.render.renderer``.
+    rig : CameraRig
+    objects : fte.scene.objects.ObjectScene
+        The task's Gaussians (background and objects), robot base frame.
+    gripper : GripperModel
+    renderer : {"auto", "cpu", "gsplat"}
+    background : (3,) RGB in 0..1
     """
 
-    def __init__(self, cfg: TaskConfig, scene, renderer: str | None = None):
+    def __init__(self, rig: CameraRig, objects, gripper: GripperModel, renderer: str = "auto",
+                 background=(0.93, 0.93, 0.95)):
         from . import get_renderer
 
-        if not cfg.cameras:
-            raise FteError(f"{cfg.name}: rendering needs at least one entry in 'cameras'")
-        self.cfg = cfg
-        self.rig = build_cameras(cfg)
-        self.render_fn = get_renderer(renderer or cfg.render.renderer)
-        obj = scene.objects
+        if not rig.cameras:
+            raise FteError("rendering needs at least one camera")
+        self.rig = rig
+        self.render_fn = get_renderer(renderer)
+        obj = objects
         static = [obj.background] + [o.placed() for o in obj.objects if not o.movable]
         self.static = GaussianScene.concat(static)
         self.movable = {o.name: o for o in obj.objects if o.movable}
-        g = cfg.render.gripper
-        if g.source == "procedural":
-            self.gripper = procedural_gripper(open_m=g.open_m, closed_m=g.closed_m)
-        else:
-            self.gripper = GripperModel.from_splat(cfg.resolve(g.source), open_m=g.open_m, closed_m=g.closed_m)
-        self.background = np.asarray(cfg.render.background, dtype=np.float32)
+        self.gripper = gripper
+        self.background = np.asarray(background, dtype=np.float32)
         self.sh_degree = max(self.static.sh_degree, *(o.gaussians.sh_degree for o in self.movable.values()),
                              self.gripper.body.sh_degree)
 
@@ -133,7 +112,7 @@ class DemoRenderer:
         from ..cameras import perturb_viewmats
 
         out = []
-        for i, (cam, wr, cc) in enumerate(zip(self.rig.cameras, self.rig.wrist, self.rig.configs)):
+        for i, (cam, wr, jit) in enumerate(zip(self.rig.cameras, self.rig.wrist, self.rig.jitter)):
             if wr:
                 vm = cam.viewmat @ np.linalg.inv(ee_pose)
             else:
@@ -141,10 +120,8 @@ class DemoRenderer:
                 if perturbation is not None:
                     tr, rv = perturbation[i]
                     vm = perturb_viewmats(vm, tr, rv)
-            if cc.jitter is not None and jitter_rng is not None:
-                from ...motion.perturb import _draw_rigid
-
-                raw = _draw_rigid(jitter_rng, cc.jitter)
+            if jit is not None and jitter_rng is not None:
+                raw = draw_rigid(jitter_rng, jit)
                 vm = perturb_viewmats(vm, raw[:3], raw[3:])
             out.append(np.asarray(vm, dtype=np.float64))
         return out

@@ -25,8 +25,8 @@ from ...errors import FteError
 from .cpu import EPS2D, TILE_SIZE, RenderResult, _check_args
 
 if TYPE_CHECKING:  # pragma: no cover
+    from ...gaussians import GaussianScene
     from ..cameras import Camera
-    from ..gaussians import GaussianScene
 
 __all__ = ["render", "render_scene", "to_gsplat_args", "is_available"]
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..errors import FteError
-from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
+from .errors import FteError
+from .rotations import wxyz_to_xyzw, xyzw_to_wxyz
 
 __all__ = ["GaussianScene", "SH_C0", "sh_degree_from_k"]
 

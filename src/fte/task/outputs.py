@@ -14,10 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import TaskConfig
-from .demo import Demo
-from .io.teleop_h5 import TeleopH5Writer
-from .motion.synthesize import SynthResult
+from ..config import TaskConfig
+from ..demo import Demo
+from ..errors import FteError
+from ..io.episode import Episode, resample_episode
+from ..io.teleop_h5 import TeleopH5Writer
+from ..methods import SynthResult
+from ..motion.attach import object_trajectories
+from ..plan import attachments
+from .plan import plan_task
 
 __all__ = ["OutputPlan", "write_outputs", "FORMATS"]
 
@@ -70,9 +75,6 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     dict with the written paths (``demos_h5``, ``dp_zarr``, ``lerobot``), the dataset rate, the
     camera names and, when rendering, contact-sheet frames per camera (for :mod:`fte.plots`).
     """
-    from .io.episode import Episode, resample_episode
-    from .motion.attach import object_trajectories, segment_attachments
-
     b = res.batch
     n = b.n
     out = Path(plan.out_dir)
@@ -81,12 +83,13 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     renderer = None
     cams: tuple[str, ...] = ()
     if plan.render:
-        from .scene.render.demos import DemoRenderer, camera_perturbations
+        from ..scene.render.demos import camera_perturbations
+        from .render import demo_renderer
 
-        renderer = DemoRenderer(cfg, scene, plan.renderer)
+        renderer = demo_renderer(cfg, scene, plan.renderer)
         cams = renderer.camera_names
     resample = plan.render or bool(plan.formats)
-    attach = segment_attachments(cfg, model)
+    attach = attachments(plan_task(cfg), model)
     movable = tuple(renderer.movable) if renderer is not None else ()
     task_text = cfg.output.task_text or cfg.description or cfg.name
     info = {"demos_h5": out / "demos.h5", "rate_hz": rate if resample else None, "cameras": cams,
@@ -99,22 +102,18 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             "fte_rate_hz": rate if resample else 0.0, "fte_cameras": list(cams), **plan.extra_attrs}))
         shape = (cfg.cameras[0].height, cfg.cameras[0].width) if cams else None
         if plan.render and len({(c.height, c.width) for c in cfg.cameras}) > 1 and plan.formats:
-            from .errors import FteError
-
             raise FteError("datasets need all cameras at one image size; give every camera the same width/height")
         zw = lw = None
         if "dp-zarr" in plan.formats:
-            from .io.zarr_dp import DPZarrWriter
+            from ..io.zarr_dp import DPZarrWriter
 
             zw = stack.enter_context(DPZarrWriter(out / "dataset.zarr", cameras=cams, image_shape=shape,
                                                   has_joints=False, attrs={"fte_task": cfg.name}))
             info["dp_zarr"] = out / "dataset.zarr"
         if "lerobot" in plan.formats:
-            from .io.lerobot import LeRobotWriter
+            from ..io.lerobot import LeRobotWriter
 
             if abs(rate - round(rate)) > 1e-9:
-                from .errors import FteError
-
                 raise FteError(f"render.rate_hz: LeRobot needs a whole number of frames per second, got {rate}")
             lw = stack.enter_context(LeRobotWriter(out / "lerobot", fps=int(round(rate)), cameras=cams,
                                                    image_shape=shape, default_task=task_text,
@@ -146,7 +145,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     init = {nm: res.object_poses[nm][i] for nm in movable if nm in res.object_poses}
                     traj = object_trajectories(p, q, b.bounds, attach, init)
                     traj = {nm: v[near] for nm, v in traj.items()}
-                    pert = camera_perturbations(cfg, res.perturbations.seed, idx)
+                    pert = camera_perturbations(renderer.rig, res.perturbations.seed, idx)
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
                                                      jitter_seed=[res.perturbations.seed, idx, 0x1D])
                     images = {f"images_{k}": frames[c] for k, c in enumerate(cams)}

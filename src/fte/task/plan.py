@@ -1,0 +1,65 @@
+"""A task config turned into the typed plan the synthesis methods read.
+
+:func:`plan_task` is the one place where the config's ``objects``, ``segments``, ``perturb``,
+``avoid``, ``planner``, ``trajopt``, ``cameras`` and ``synth`` sections become a
+:class:`~fte.plan.TaskPlan`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from ..config import TaskConfig
+from ..motion.perturb import PerturbSpec
+from ..plan import SegmentPlan, TaskPlan
+
+__all__ = ["plan_task", "perturb_spec", "wrist_offset"]
+
+
+def perturb_spec(cfg: TaskConfig) -> PerturbSpec:
+    """The config's ``perturb`` section with the objects' nominal poses and the segments' objects."""
+    return PerturbSpec(
+        options=cfg.perturb,
+        object_poses={nm: oc.pose.matrix() for nm, oc in cfg.objects.items()},
+        moves_with={nm: oc.moves_with for nm, oc in cfg.objects.items() if oc.moves_with is not None},
+        segment_objects=tuple(s.object for s in cfg.segments),
+        segment_noise=tuple(s.goal_noise for s in cfg.segments),
+    )
+
+
+def wrist_offset(cfg: TaskConfig):
+    """``end_effector_from_camera`` (4, 4) of the first wrist camera with a pose, else None."""
+    for c in cfg.cameras:
+        if c.mount == "wrist" and c.pose is not None:
+            return c.pose.matrix()
+    return None
+
+
+def plan_task(cfg: TaskConfig) -> TaskPlan:
+    """The :class:`~fte.plan.TaskPlan` of a task config.
+
+    The trajopt baseline's view term acts, unless ``trajopt.view_segments`` says otherwise, in the
+    segments that go to an object (where the wrist camera has something to look at).
+    """
+    segs = tuple(SegmentPlan(label=s.label, object=s.object,
+                             attach=None if s.attach is None else tuple(s.attach),
+                             avoid_enabled=s.avoid.enabled,
+                             avoid_exclude=None if s.avoid.exclude is None else tuple(s.avoid.exclude))
+                 for s in cfg.segments)
+    trajopt = cfg.trajopt
+    if trajopt.view_segments is None:
+        view = tuple(k for k, s in enumerate(cfg.segments) if s.object) or None
+        trajopt = replace(trajopt, view_segments=view)
+    return TaskPlan(
+        name=cfg.name,
+        perturb=perturb_spec(cfg),
+        segments=segs,
+        manipulated=tuple(nm for nm, oc in cfg.objects.items() if oc.role == "manipulated"),
+        avoid=cfg.avoid,
+        planner=cfg.planner,
+        trajopt=trajopt,
+        wrist_offset=wrist_offset(cfg),
+        num_demos=cfg.synth.num_demos,
+        seed=cfg.synth.seed,
+        batch_size=cfg.synth.batch_size,
+    )

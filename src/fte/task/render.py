@@ -1,0 +1,52 @@
+"""The render plan of a task config: its camera rig, gripper model and demo renderer."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import TaskConfig
+from ..errors import FteError
+from ..scene.cameras import Camera
+from ..scene.gripper import GripperModel, procedural_gripper
+from ..scene.layers import TaskScene
+from ..scene.render.demos import CameraRig, DemoRenderer
+
+__all__ = ["camera_rig", "gripper_model", "demo_renderer"]
+
+
+def camera_rig(cfg: TaskConfig) -> CameraRig:
+    """The task's cameras from its ``cameras`` section."""
+    cams, wrist = [], []
+    for c in cfg.cameras:
+        if c.intrinsics is not None:
+            fx, fy, cx, cy = c.intrinsics
+            k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        else:
+            f = 0.5 * c.height / np.tan(np.radians(c.fov_y_deg) / 2)
+            k = np.array([[f, 0, c.width / 2], [0, f, c.height / 2], [0, 0, 1.0]])
+        if c.mount == "world" and c.look_at is not None:
+            cam = Camera.look_at(c.look_at.eye, c.look_at.target, c.look_at.up, width=c.width, height=c.height, K=k,
+                                 name=c.name)
+        else:
+            pose = c.pose.matrix() if c.pose is not None else np.eye(4)
+            cam = Camera(K=k, viewmat=np.linalg.inv(pose), height=c.height, width=c.width, name=c.name)
+        cams.append(cam)
+        wrist.append(c.mount == "wrist")
+    return CameraRig(tuple(cams), tuple(wrist), tuple(c.perturb for c in cfg.cameras),
+                     tuple(c.jitter for c in cfg.cameras))
+
+
+def gripper_model(cfg: TaskConfig) -> GripperModel:
+    """The rendered gripper of ``render.gripper``: procedural, or a splat in the end-effector frame."""
+    g = cfg.render.gripper
+    if g.source == "procedural":
+        return procedural_gripper(open_m=g.open_m, closed_m=g.closed_m)
+    return GripperModel.from_splat(cfg.resolve(g.source), open_m=g.open_m, closed_m=g.closed_m)
+
+
+def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None) -> DemoRenderer:
+    """The :class:`~fte.scene.render.demos.DemoRenderer` of a task (``renderer`` overrides ``render.renderer``)."""
+    if not cfg.cameras:
+        raise FteError(f"{cfg.name}: rendering needs at least one entry in 'cameras'")
+    return DemoRenderer(camera_rig(cfg), scene.objects, gripper_model(cfg), renderer or cfg.render.renderer,
+                        background=cfg.render.background)
