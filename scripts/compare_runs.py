@@ -45,7 +45,9 @@ def run(src: str, example: str, args: list[str], out: Path) -> None:
 
 
 def _attrs(obj) -> dict:
-    return {k: v for k, v in obj.attrs.items() if k not in VOLATILE}
+    # A string naming the expert file differs only by the run's folder.
+    return {k: v for k, v in obj.attrs.items()
+            if k not in VOLATILE and not (k == "fte_expert" and isinstance(v, (str, bytes)))}
 
 
 def compare_h5(a: Path, b: Path) -> list[str]:

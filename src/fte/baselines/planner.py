@@ -133,7 +133,7 @@ def _ompl():
         from ompl import geometric as og
         from ompl import util as ou
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise FteError("the planner baseline needs OMPL's Python bindings: pip install 'ompl>=2.0'") from e
+        raise FteError("the planner baseline needs OMPL's Python bindings: pip install 'follow-the-expert[planner]'") from e
     return ob, og, ou
 
 

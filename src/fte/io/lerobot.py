@@ -71,6 +71,7 @@ import numba
 import numpy as np
 
 from ..errors import FteError, input_error
+from ..extras import require
 from .actions import ACTION_DIM
 from .atomic import move_into_place
 from .episode import STATE_DIM, Episode
@@ -324,6 +325,8 @@ class LeRobotWriter:
         data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
         video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
     ) -> None:
+        for m in ("pyarrow", "av"):
+            require(m, "datasets", "the LeRobot export")
         self.root = Path(root)
         parent = self.root.parent
         if not parent.is_dir():

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FteError, input_error
+from ..extras import require
 from .actions import ACTION_DIM
 from .atomic import move_into_place
 from .episode import STATE_DIM, Episode
@@ -152,7 +153,7 @@ class DPZarrWriter:
         chunk_frames: int | None = None,
         attrs: Mapping[str, Any] | None = None,
     ) -> None:
-        import zarr
+        zarr = require("zarr", "datasets", "the Diffusion Policy zarr export")
 
         self.path = Path(path)
         parent = self.path.parent
