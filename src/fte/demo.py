@@ -59,6 +59,16 @@ class Demo:
     extras: dict = field(default_factory=dict)
 
     @property
+    def arm_q(self) -> np.ndarray | None:
+        """The arm's joint states (T, J) as recorded (teleop ``obs/arm_q``), or None; alias of ``joints``."""
+        return self.joints
+
+    @property
+    def arm_joint_names(self) -> tuple[str, ...]:
+        """Names of the ``arm_q`` columns (teleop root ``arm_joint_names``); alias of ``joint_names``."""
+        return self.joint_names
+
+    @property
     def n(self) -> int:
         """Number of samples ``T``."""
         return int(len(self.t))
