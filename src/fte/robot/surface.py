@@ -1,7 +1,7 @@
 """The robot's visual meshes as surface Gaussians, posed per frame by forward kinematics.
 
 Once per robot: area-weighted random points on each link's visual meshes (``default_rng(seed)``),
-about ``spacing_m`` apart on average, each a flat disc (standard deviation ``0.6 spacing`` along the
+about ``spacing_m`` apart on average, each a flat disc (standard deviation ``0.5 spacing`` along the
 surface, ``0.1 spacing`` along the face normal) coloured from the MTL material of its face, else the
 URDF material colour. Per frame, :func:`posed_robot_gaussians` moves each link's discs by its joint's
 pose (the gripper joints follow fte's gripper value) and bakes the same half-Lambert light as the
@@ -22,9 +22,9 @@ from .model import Robot
 
 __all__ = ["RobotSurface", "robot_surface", "posed_robot_gaussians", "TANGENT_RATIO", "THICKNESS_RATIO"]
 
-#: Disc standard deviation along the surface / mean spacing (random samples need a little more
-#: overlap than the procedural objects' jittered grids, 0.55).
-TANGENT_RATIO = 0.6
+#: Disc standard deviation along the surface / mean spacing (no holes at alpha 0.5 in the
+#: silhouette test; larger values only widen the rim at sharp edges).
+TANGENT_RATIO = 0.5
 #: Disc standard deviation along the normal / mean spacing.
 THICKNESS_RATIO = 0.1
 #: Light direction of the baked shading (task frame): from above, on the robot's side.
