@@ -79,20 +79,25 @@ def _pose_error(T, tgt, e):
     e[0] = tgt[0, 3] - T[0, 3]
     e[1] = tgt[1, 3] - T[1, 3]
     e[2] = tgt[2, 3] - T[2, 3]
-    # M = R* R^T
-    m = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            m[r, c] = tgt[r, 0] * T[c, 0] + tgt[r, 1] * T[c, 1] + tgt[r, 2] * T[c, 2]
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    # M = R* R^T: the trace and the skew part first (no allocation on the common path)
+    m00 = tgt[0, 0] * T[0, 0] + tgt[0, 1] * T[0, 1] + tgt[0, 2] * T[0, 2]
+    m11 = tgt[1, 0] * T[1, 0] + tgt[1, 1] * T[1, 1] + tgt[1, 2] * T[1, 2]
+    m22 = tgt[2, 0] * T[2, 0] + tgt[2, 1] * T[2, 1] + tgt[2, 2] * T[2, 2]
+    m21 = tgt[2, 0] * T[1, 0] + tgt[2, 1] * T[1, 1] + tgt[2, 2] * T[1, 2]
+    m12 = tgt[1, 0] * T[2, 0] + tgt[1, 1] * T[2, 1] + tgt[1, 2] * T[2, 2]
+    m02 = tgt[0, 0] * T[2, 0] + tgt[0, 1] * T[2, 1] + tgt[0, 2] * T[2, 2]
+    m20 = tgt[2, 0] * T[0, 0] + tgt[2, 1] * T[0, 1] + tgt[2, 2] * T[0, 2]
+    m10 = tgt[1, 0] * T[0, 0] + tgt[1, 1] * T[0, 1] + tgt[1, 2] * T[0, 2]
+    m01 = tgt[0, 0] * T[1, 0] + tgt[0, 1] * T[1, 1] + tgt[0, 2] * T[1, 2]
+    tr = m00 + m11 + m22
     cth = 0.5 * (tr - 1.0)
     if cth > 1.0:
         cth = 1.0
     if cth < -1.0:
         cth = -1.0
-    vx = 0.5 * (m[2, 1] - m[1, 2])
-    vy = 0.5 * (m[0, 2] - m[2, 0])
-    vz = 0.5 * (m[1, 0] - m[0, 1])
+    vx = 0.5 * (m21 - m12)
+    vy = 0.5 * (m02 - m20)
+    vz = 0.5 * (m10 - m01)
     sth = np.sqrt(vx * vx + vy * vy + vz * vz)
     th = np.arctan2(sth, cth)
     if th < 1e-8:
@@ -101,6 +106,10 @@ def _pose_error(T, tgt, e):
         f = th / sth
     else:
         # Near pi: the axis from the symmetric part (largest diagonal), sign from the skew part.
+        m = np.empty((3, 3))
+        m[0, 0], m[0, 1], m[0, 2] = m00, m01, m02
+        m[1, 0], m[1, 1], m[1, 2] = m10, m11, m12
+        m[2, 0], m[2, 1], m[2, 2] = m20, m21, m22
         k = 0
         if m[1, 1] > m[k, k]:
             k = 1

@@ -18,27 +18,13 @@ from .model import JOINT_PRISMATIC, JOINT_REVOLUTE, Robot
 __all__ = ["fk_all", "link_poses", "tool_poses", "tool_jacobians"]
 
 
-@nb.njit(cache=True, inline="always")
-def _axis_rotation(ax, ay, az, th, R):
-    c, s = np.cos(th), np.sin(th)
-    C = 1.0 - c
-    R[0, 0] = c + ax * ax * C
-    R[0, 1] = ax * ay * C - az * s
-    R[0, 2] = ax * az * C + ay * s
-    R[1, 0] = ay * ax * C + az * s
-    R[1, 1] = c + ay * ay * C
-    R[1, 2] = ay * az * C - ax * s
-    R[2, 0] = az * ax * C - ay * s
-    R[2, 1] = az * ay * C + ax * s
-    R[2, 2] = c + az * az * C
-
-
 @nb.njit(cache=True)
 def fk_all(parent, placement, jtype, axis, qidx, q, out):
-    """``out[j] = base_from_joint[j]`` (J, 3, 4) for the full configuration ``q`` (nq,)."""
+    """``out[j] = base_from_joint[j]`` (J, 3, 4) for the full configuration ``q`` (nq,).
+
+    No allocation (scalars only): this runs several times per IK iteration.
+    """
     nj = parent.shape[0]
-    A = np.empty((3, 4))
-    Rm = np.empty((3, 3))
     out[0, :, :] = 0.0
     out[0, 0, 0] = 1.0
     out[0, 1, 1] = 1.0
@@ -46,28 +32,36 @@ def fk_all(parent, placement, jtype, axis, qidx, q, out):
     for j in range(1, nj):
         P = out[parent[j]]
         L = placement[j]
+        o = out[j]
+        # A = P @ L (3 x 4, the joint frame at q = 0) written straight into o
         for r in range(3):
-            for c in range(4):
-                v = P[r, 0] * L[0, c] + P[r, 1] * L[1, c] + P[r, 2] * L[2, c]
-                if c == 3:
-                    v += P[r, 3]
-                A[r, c] = v
+            p0, p1, p2 = P[r, 0], P[r, 1], P[r, 2]
+            o[r, 0] = p0 * L[0, 0] + p1 * L[1, 0] + p2 * L[2, 0]
+            o[r, 1] = p0 * L[0, 1] + p1 * L[1, 1] + p2 * L[2, 1]
+            o[r, 2] = p0 * L[0, 2] + p1 * L[1, 2] + p2 * L[2, 2]
+            o[r, 3] = p0 * L[0, 3] + p1 * L[1, 3] + p2 * L[2, 3] + P[r, 3]
         x = q[qidx[j]] if qidx[j] >= 0 else 0.0
         ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
-        o = out[j]
         if jtype[j] == JOINT_REVOLUTE:
-            _axis_rotation(ax, ay, az, x, Rm)
+            c, s = np.cos(x), np.sin(x)
+            C = 1.0 - c
+            r00 = c + ax * ax * C
+            r01 = ax * ay * C - az * s
+            r02 = ax * az * C + ay * s
+            r10 = ay * ax * C + az * s
+            r11 = c + ay * ay * C
+            r12 = ay * az * C - ax * s
+            r20 = az * ax * C - ay * s
+            r21 = az * ay * C + ax * s
+            r22 = c + az * az * C
             for r in range(3):
-                for c in range(3):
-                    o[r, c] = A[r, 0] * Rm[0, c] + A[r, 1] * Rm[1, c] + A[r, 2] * Rm[2, c]
-                o[r, 3] = A[r, 3]
+                a0, a1, a2 = o[r, 0], o[r, 1], o[r, 2]
+                o[r, 0] = a0 * r00 + a1 * r10 + a2 * r20
+                o[r, 1] = a0 * r01 + a1 * r11 + a2 * r21
+                o[r, 2] = a0 * r02 + a1 * r12 + a2 * r22
         elif jtype[j] == JOINT_PRISMATIC:
             for r in range(3):
-                for c in range(3):
-                    o[r, c] = A[r, c]
-                o[r, 3] = A[r, 3] + x * (A[r, 0] * ax + A[r, 1] * ay + A[r, 2] * az)
-        else:
-            o[:, :] = A
+                o[r, 3] += x * (o[r, 0] * ax + o[r, 1] * ay + o[r, 2] * az)
 
 
 @nb.njit(cache=True, inline="always")
