@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.demo", "fte.gaussians"),                                             # plain data
     ("fte.io",),                                                               # files
     ("fte.scene",),                                                            # geometry, density, rendering
-    ("fte.motion",),                                                           # DMPs, perturbations, avoidance
+    ("fte.motion", "fte.robot", "fte.robots"),                                 # DMPs, perturbations, avoidance, the arm
     ("fte.metrics",),                                                          # measuring
     ("fte.baselines",),                                                        # the compared methods
     ("fte.plan", "fte.methods", "fte.evaluate", "fte.plots"),                  # typed task plan, every method
