@@ -463,6 +463,22 @@ def test_load_points_formats(tmp_path):
     np.testing.assert_array_equal(load_points(tmp_path / "g.txt"), pts)
 
 
+def test_load_points_list_element_before_vertex_and_ascii_float(tmp_path):
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(5, 3))
+    # binary: a face element with a variable-length list property before the vertices
+    faces = b"".join(bytes([k]) + np.arange(k, dtype="<i4").tobytes() for k in (3, 4))
+    lines = ["ply", "format binary_little_endian 1.0", "element face 2", "property list uchar int vertex_indices",
+             "element vertex 5", "property double x", "property double y", "property double z", "end_header"]
+    (tmp_path / "m.ply").write_bytes(("\n".join(lines) + "\n").encode() + faces + pts.astype("<f8").tobytes())
+    np.testing.assert_array_equal(load_points(tmp_path / "m.ply"), pts)
+    # ascii 'float' properties read as the declared float32, like the same values in a binary file
+    rows = "\n".join(" ".join(repr(float(c)) for c in p) for p in pts)
+    (tmp_path / "f.ply").write_bytes(_ply_header("ascii", 5, [("float", "x"), ("float", "y"), ("float", "z")])
+                                     + rows.encode() + b"\n")
+    np.testing.assert_array_equal(load_points(tmp_path / "f.ply"), pts.astype(np.float32).astype(np.float64))
+
+
 def test_load_points_reads_3dgs_ply_centres(tmp_path):
     from fte.io.splat import write_ply
 

@@ -13,8 +13,9 @@ INRIA ``.ply`` (the 3DGS training output)
     ``nx ny nz``, ``f_dc_0..2``, ``f_rest_0..M-1`` (``M = 3 ((d+1)^2 - 1)``, channel-major:
     all red higher-order coefficients, then green, then blue), ``opacity`` (logit),
     ``scale_0..2`` (natural log), ``rot_0..3`` (w, x, y, z; not necessarily normalised).
-    Properties may come in any order and any scalar type; other elements are skipped.
-    Little- and big-endian binary are read; ASCII PLY is rejected.
+    Properties may come in any order and any scalar type; other elements are read past
+    (:mod:`fte.io.ply`, the ``plyfile`` library). Little- and big-endian binary are read;
+    ASCII PLY is rejected.
 antimatter15 ``.splat``
     32 bytes per Gaussian, no header: position f32x3, linear scale f32x3, RGBA u8x4
     (``rgb = 0.5 + SH_C0 * dc``, ``a = opacity``), rotation u8x4 (w, x, y, z) stored as
@@ -72,6 +73,7 @@ from ..errors import FteError, input_error
 from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
 from ..scene.gaussians import SH_C0, GaussianScene, sh_degree_from_k
 from ..scene.sh import rotate_sh, sh_band_matrices
+from .ply import read_vertex, vertex_columns
 
 __all__ = [
     "read_ply",
@@ -202,114 +204,11 @@ def _read_bytes(path) -> bytes:
 # INRIA .ply
 # --------------------------------------------------------------------------------------
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
-_MAX_HEADER_BYTES = 16 * 1024 * 1024
-
-
-def _parse_ply_header(path, f) -> tuple[str, list[dict], int]:
-    """Read the header from an open binary file: (endian '<' or '>', elements, data offset)."""
-    first = f.readline(64)
-    if first.rstrip(b"\r\n") != b"ply":
-        raise input_error(path, None, f"not a PLY file (first line {first[:20]!r}, expected b'ply')")
-    fmt = None
-    elements: list[dict] = []
-    while True:
-        raw = f.readline(65536)
-        if not raw:
-            raise input_error(path, "header", "ends before 'end_header' (truncated or not a PLY file)")
-        if f.tell() > _MAX_HEADER_BYTES:
-            raise input_error(path, "header", f"longer than {_MAX_HEADER_BYTES} bytes without 'end_header'")
-        try:
-            line = raw.decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise input_error(path, "header", f"non-ASCII header line {raw[:40]!r}") from None
-        if not line or line.startswith(("comment", "obj_info")):
-            continue
-        parts = line.split()
-        key = parts[0]
-        if key == "end_header":
-            break
-        if key == "format":
-            if len(parts) != 3:
-                raise input_error(path, "format", f"malformed line {line!r}")
-            fmt = parts[1]
-            if fmt == "ascii":
-                raise input_error(path, "format", "ASCII PLY is not supported; expected binary_little_endian "
-                                                  "(as written by the 3DGS trainers)")
-            if fmt not in ("binary_little_endian", "binary_big_endian"):
-                raise input_error(path, "format", f"unknown PLY format {fmt!r}")
-        elif key == "element":
-            if len(parts) != 3 or not parts[2].isdigit():
-                raise input_error(path, "element", f"malformed line {line!r}")
-            elements.append({"name": parts[1], "count": int(parts[2]), "props": [], "has_list": False})
-        elif key == "property":
-            if not elements:
-                raise input_error(path, "property", f"{line!r} before any 'element' line")
-            el = elements[-1]
-            if len(parts) >= 2 and parts[1] == "list":
-                if len(parts) != 5:
-                    raise input_error(path, "property", f"malformed list property {line!r}")
-                el["has_list"] = True
-                el["props"].append((parts[4], None))
-            else:
-                if len(parts) != 3 or parts[1] not in _PLY_TYPES:
-                    raise input_error(path, "property", f"malformed line or unknown type in {line!r}")
-                el["props"].append((parts[2], _PLY_TYPES[parts[1]]))
-        else:
-            raise input_error(path, "header", f"unexpected line {line!r}")
-    if fmt is None:
-        raise input_error(path, "format", "missing 'format' line")
-    return ("<" if fmt == "binary_little_endian" else ">"), elements, f.tell()
-
-
-def _ply_vertex_array(path) -> np.ndarray:
-    """The vertex element of a binary PLY as a numpy structured array (header order)."""
-    try:
-        size = os.path.getsize(path)
-        with open(path, "rb") as f:
-            endian, elements, offset = _parse_ply_header(path, f)
-    except FileNotFoundError:
-        raise input_error(path, None, "file not found") from None
-    for el in elements:
-        if el["name"] == "vertex":
-            break
-        if el["has_list"]:
-            raise input_error(path, f"element {el['name']}",
-                              "has list properties and comes before 'vertex'; cannot locate the vertex data")
-        offset += el["count"] * np.dtype([(n, endian + t) for n, t in el["props"]]).itemsize
-    else:
-        raise input_error(path, "element vertex", "missing; expected the Gaussians as a 'vertex' element")
-    if el["has_list"]:
-        raise input_error(path, "element vertex", "has list properties; expected scalar properties only")
-    names = [n for n, _ in el["props"]]
-    dups = sorted({n for n in names if names.count(n) > 1})
-    if dups:
-        raise input_error(path, "element vertex", f"duplicate properties {dups}")
-    dt = np.dtype([(n, endian + t) for n, t in el["props"]])
-    n = el["count"]
-    need = n * dt.itemsize
-    if size - offset < need:
-        raise input_error(path, "element vertex",
-                          f"truncated: the header declares {n} vertices x {dt.itemsize} bytes = {need} bytes, "
-                          f"the file holds {max(size - offset, 0)} after the header")
-    if n == 0:
-        return np.zeros(0, dtype=dt)
-    return np.fromfile(path, dtype=dt, count=n, offset=offset)
+_INRIA_LAYOUT = "the INRIA 3DGS vertex layout (x y z f_dc_0..2 [f_rest_*] opacity scale_0..2 rot_0..3)"
 
 
 def _ply_fields(path, v: np.ndarray, names: list[str]) -> np.ndarray:
-    missing = [nm for nm in names if nm not in v.dtype.names]
-    if missing:
-        also = f" (also missing: {', '.join(missing[1:])})" if len(missing) > 1 else ""
-        raise input_error(path, f"property {missing[0]}",
-                          f"missing{also}; expected the INRIA 3DGS vertex layout "
-                          "(x y z f_dc_0..2 [f_rest_*] opacity scale_0..2 rot_0..3)")
-    return np.stack([v[nm].astype(np.float64) for nm in names], axis=1)
+    return vertex_columns(path, v, names, _INRIA_LAYOUT)
 
 
 def read_ply(path: str | os.PathLike, *, max_scale_m: float = MAX_SCALE_M) -> GaussianScene:
@@ -327,7 +226,7 @@ def read_ply(path: str | os.PathLike, *, max_scale_m: float = MAX_SCALE_M) -> Ga
         Activated: ``opacities = sigmoid(opacity)``, ``scales = exp(scale_i)``, quaternions
         normalised (wxyz), ``sh[:, 0] = f_dc``, ``sh[:, 1:, c] = f_rest[c*(K-1):(c+1)*(K-1)]``.
     """
-    v = _ply_vertex_array(path)
+    v = read_vertex(path, holds="the Gaussians", allow_ascii=False)
     names = v.dtype.names
     rest = sorted(int(m.group(1)) for nm in names if (m := re.fullmatch(r"f_rest_(\d+)", nm)))
     if rest != list(range(len(rest))):

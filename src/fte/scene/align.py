@@ -64,6 +64,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FteError, input_error
 from ..io.atomic import atomic_path
+from ..io.ply import read_vertex, vertex_columns
 from .gaussians import GaussianScene
 from .transform import Sim3
 
@@ -794,94 +795,10 @@ def align_scene(
 # Point cloud files
 # --------------------------------------------------------------------------------------
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
-
-
 def _read_ply_points(path: Path) -> np.ndarray:
     """x, y, z of the ``vertex`` element of a PLY (ascii or binary, any scalar types)."""
-    with open(path, "rb") as f:
-        first = f.readline(64)
-        if first.rstrip(b"\r\n") != b"ply":
-            raise input_error(path, None, f"not a PLY file (first line {first[:20]!r}, expected b'ply')")
-        fmt = None
-        elements: list[dict] = []
-        while True:
-            raw = f.readline(65536)
-            if not raw:
-                raise input_error(path, "header", "ends before 'end_header' (truncated or not a PLY file)")
-            try:
-                line = raw.decode("ascii").strip()
-            except UnicodeDecodeError:
-                raise input_error(path, "header", f"non-ASCII header line {raw[:40]!r}") from None
-            parts = line.split()
-            if not parts or parts[0] in ("comment", "obj_info"):
-                continue
-            if parts[0] == "end_header":
-                break
-            if parts[0] == "format" and len(parts) == 3:
-                fmt = parts[1]
-                if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-                    raise input_error(path, "format", f"unknown PLY format {fmt!r}")
-            elif parts[0] == "element" and len(parts) == 3 and parts[2].isdigit():
-                elements.append({"name": parts[1], "count": int(parts[2]), "props": [], "list": False})
-            elif parts[0] == "property" and elements:
-                if len(parts) == 5 and parts[1] == "list":
-                    elements[-1]["list"] = True
-                    elements[-1]["props"].append((parts[4], None))
-                elif len(parts) == 3 and parts[1] in _PLY_TYPES:
-                    elements[-1]["props"].append((parts[2], _PLY_TYPES[parts[1]]))
-                else:
-                    raise input_error(path, "property", f"malformed line or unknown type in {line!r}")
-            else:
-                raise input_error(path, "header", f"unexpected line {line!r}")
-        if fmt is None:
-            raise input_error(path, "format", "missing 'format' line")
-        offset = f.tell()
-    vert = next((e for e in elements if e["name"] == "vertex"), None)
-    if vert is None:
-        raise input_error(path, "element vertex", "missing; expected the points as a 'vertex' element")
-    names = [n for n, _ in vert["props"]]
-    for axis in ("x", "y", "z"):
-        if axis not in names:
-            raise input_error(path, f"property {axis}", "missing from element vertex; expected x, y, z")
-    if vert["list"]:
-        raise input_error(path, "element vertex", "has list properties; expected scalar properties only")
-    before = elements[: elements.index(vert)]
-    n = vert["count"]
-    if fmt == "ascii":
-        skip = sum(e["count"] for e in before)
-        text = path.read_bytes()[offset:].decode("ascii", errors="replace").splitlines()
-        rows = [ln for ln in text[skip:] if ln.strip()][:n]
-        if len(rows) < n:
-            raise input_error(path, "element vertex", f"truncated: {len(rows)} of {n} vertex lines")
-        try:
-            table = np.loadtxt(io.StringIO("\n".join(rows)), dtype=np.float64, ndmin=2)
-        except ValueError as e:
-            raise input_error(path, "element vertex", f"unparsable vertex line: {e}") from None
-        if n and table.shape[1] != len(names):
-            raise input_error(path, "element vertex",
-                              f"vertex lines have {table.shape[1]} values, expected {len(names)}")
-        cols = [names.index(a) for a in ("x", "y", "z")]
-        return table[:, cols] if n else np.zeros((0, 3))
-    endian = "<" if fmt == "binary_little_endian" else ">"
-    for e in before:
-        if e["list"]:
-            raise input_error(path, f"element {e['name']}",
-                              "has list properties and comes before 'vertex'; cannot locate the vertex data")
-        offset += e["count"] * np.dtype([(nm, endian + t) for nm, t in e["props"]]).itemsize
-    dt = np.dtype([(nm, endian + t) for nm, t in vert["props"]])
-    size = path.stat().st_size
-    if size - offset < n * dt.itemsize:
-        raise input_error(path, "element vertex",
-                          f"truncated: {n} vertices x {dt.itemsize} bytes declared, "
-                          f"{max(size - offset, 0)} bytes after the header")
-    v = np.fromfile(path, dtype=dt, count=n, offset=offset)
-    return np.stack([v[a].astype(np.float64) for a in ("x", "y", "z")], axis=1)
+    v = read_vertex(path, holds="the points")
+    return vertex_columns(path, v, ["x", "y", "z"], "x, y, z")
 
 
 def _read_text_points(path: Path) -> np.ndarray:
