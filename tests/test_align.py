@@ -280,14 +280,14 @@ def test_icp_source_missing_an_object_converges():
 
 
 def test_acceleration_reaches_the_plain_icp_fixed_point(monkeypatch):
-    import fte.scene.align as align_mod
+    import fte.scene.icp as icp_mod
 
     src, tgt, truth = _partial_noisy_pair(0, n=8000)
     axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
     near = Sim3(truth.scale * 1.05, Rotation.from_rotvec(np.deg2rad(8) * axis).as_matrix() @ truth.rotation,
                 truth.translation + 0.03 * truth.scale)
     fast = icp(src, tgt, with_scale=True, init=near, max_iterations=300)
-    monkeypatch.setattr(align_mod, "_AA_MEMORY", 0)
+    monkeypatch.setattr(icp_mod, "_AA_MEMORY", 0)
     plain = icp(src, tgt, with_scale=True, init=near, max_iterations=300)
     assert fast.converged and plain.converged
     assert fast.iterations < plain.iterations
