@@ -293,6 +293,19 @@ def test_write_failure_leaves_nothing(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+def test_written_files_honour_the_umask(tmp_path):
+    s = _random_scene(np.random.default_rng(5), n=3, degree=0)
+    old = os.umask(0o027)
+    try:
+        for name in ("u.ply", "u.splat", "u.spz"):
+            write_scene(tmp_path / name, s)
+    finally:
+        os.umask(old)
+    # What a plain open() would give under that umask, and no temporary left behind.
+    assert {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()} == {
+        "u.ply": 0o640, "u.splat": 0o640, "u.spz": 0o640}
+
+
 # ----------------------------------------------------------------------------------------
 # .splat
 # ----------------------------------------------------------------------------------------

@@ -58,7 +58,6 @@ import gzip
 import os
 import re
 import struct
-import tempfile
 import warnings
 import zlib
 from pathlib import Path
@@ -73,6 +72,7 @@ from ..errors import FteError, input_error
 from ..rotations import wxyz_to_xyzw, xyzw_to_wxyz
 from ..scene.gaussians import SH_C0, GaussianScene, sh_degree_from_k
 from ..scene.sh import rotate_sh, sh_band_matrices
+from .atomic import atomic_path
 from .ply import read_vertex, vertex_columns
 
 __all__ = [
@@ -97,23 +97,15 @@ MAX_SCALE_M = 1e3
 
 
 def _atomic_write(path: str | os.PathLike, write: Callable[[object], None]) -> None:
-    """Write through ``write(fileobj)`` into a temporary file beside ``path``, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a scene file is an ordinary readable file
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    """Write through ``write(fileobj)`` into a temporary file beside ``path``, then move it into place.
+
+    :func:`fte.io.atomic.atomic_path` does the temporary name, the rename and the clean-up on
+    failure; the finished file gets the permissions a plain ``open`` would give (umask applied).
+    """
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _first_bad(mask: np.ndarray) -> int:
