@@ -242,3 +242,17 @@ def test_captured_scene_with_labels_avoids_like_the_procedural_one(tmp_path):
     on = synthesize(m, cfg, 64, 0, scene=sc, avoid=True).batch
     off = synthesize(m, cfg, 64, 0, scene=sc, avoid=False).batch
     assert on.extras["collided"].mean() == 0.0 and off.extras["collided"].mean() > 0.2
+
+
+def test_kernel_gains_are_taken_by_name_from_the_options():
+    from fte.motion.avoid import _AvoidGains
+
+    o = AvoidOptions(rho_th=0.5, react_frac=0.1, full_frac=0.6, lookahead_s=0.25, lookahead_max_m=0.07, gain=21.0,
+                     gamma=1.25, heading_floor=0.3, return_kp=17.0, return_kd=9.0, return_max=2.5, goal_fade_m=0.04,
+                     end_fade=0.15)
+    g = _AvoidGains.from_options(o)
+    assert g._asdict() == {
+        "rho_full": 0.6 * 0.5, "rho_on": 0.1 * 0.5, "lookahead_s": 0.25, "lookahead_max_m": 0.07, "gain": 21.0,
+        "gamma": 1.25, "heading_floor": 0.3, "return_kp": 17.0, "return_kd": 9.0, "return_max": 2.5,
+        "goal_fade_m": 0.04, "end_fade": 0.15}
+    assert all(type(v) is float for v in g)  # one numba type: a homogeneous float64 record

@@ -161,7 +161,13 @@ def resample_quats(quat_xyzw: ArrayLike, n: int, t: ArrayLike | None = None) -> 
 @nb.njit(cache=True)
 def _interval_search(s, offsets, grid):
     """For each sequence k and grid value g: global index i of the interval s[i] <= g <= s[i+1]
-    (clamped inside the sequence) and the fraction along it."""
+    (clamped inside the sequence) and the fraction along it.
+
+    ``s`` (sum T_k,) float64: normalised time of every sample of a CSR batch (increasing within
+    each sequence); ``offsets`` (N + 1,) int64: sequence k is ``s[offsets[k]:offsets[k + 1]]``;
+    ``grid`` (G,) float64: normalised times to look up. Returns ``idx0, idx1`` (N, G) int64
+    (global sample indices, equal for a one-sample sequence) and ``frac`` (N, G) float64 in [0, 1].
+    """
     nseq = offsets.shape[0] - 1
     ng = grid.shape[0]
     idx0 = np.empty((nseq, ng), np.int64)
@@ -237,6 +243,12 @@ def _prepare_batch(seqs, t, dim, n_samples, where, field, quats):
 
 @nb.njit(cache=True, inline="always")
 def _ground_cost(a, i, b, j, kind):
+    """Ground cost ``c(i, j)`` between ``a[i]`` and ``b[j]`` (module docstring).
+
+    ``a`` (n, D), ``b`` (m, D) float64: positions (m, any common frame) for ``kind = 0``
+    (Euclidean distance, m) or unit xyzw quaternions (D = 4) for ``kind = 1`` (geodesic angle,
+    rad).
+    """
     if kind == 0:
         acc = 0.0
         for d in range(a.shape[1]):
@@ -258,7 +270,10 @@ def _ground_cost(a, i, b, j, kind):
 
 @nb.njit(cache=True)
 def _band_width(n, m, frac):
-    """Half-width ``w`` of the Sakoe-Chiba band (|i - j| <= w), -1 when unconstrained."""
+    """Half-width ``w`` of the Sakoe-Chiba band (|i - j| <= w), -1 when unconstrained.
+
+    ``n, m`` the sequence lengths; ``frac`` the band as a fraction of ``max(n, m)`` (< 0: none).
+    """
     if frac < 0.0:
         return -1
     w = int(np.ceil(frac * max(n, m)))
@@ -267,7 +282,12 @@ def _band_width(n, m, frac):
 
 @nb.njit(cache=True)
 def _dtw_core(a, b, kind, w):
-    """Optimal (cost, steps) of the lexicographic DTW; two rolling rows, O(m) memory."""
+    """Optimal (cost, steps) of the lexicographic DTW; two rolling rows, O(m) memory.
+
+    ``a`` (n, D), ``b`` (m, D) float64 as in :func:`_ground_cost`; ``kind`` the ground cost;
+    ``w`` the band half-width (-1: none). Returns the accumulated cost ``C(p*)`` (m or rad) and
+    the number of steps ``K(p*)`` of the optimal path.
+    """
     n = a.shape[0]
     m = b.shape[0]
     inf = np.inf
@@ -313,6 +333,8 @@ def _dtw_core(a, b, kind, w):
 
 @nb.njit(cache=True)
 def _dtw_single(a, b, kind, frac):
+    """DTW value ``C(p*) / K(p*)`` (m or rad) of two sequences; arguments as :func:`_dtw_core`,
+    with the band given as a fraction ``frac`` (:func:`_band_width`)."""
     w = _band_width(a.shape[0], b.shape[0], frac)
     cost, steps = _dtw_core(a, b, kind, w)
     return cost / steps
@@ -320,6 +342,13 @@ def _dtw_single(a, b, kind, frac):
 
 @nb.njit(parallel=True, cache=True)
 def _dtw_batch_kernel(a, flat, offsets, kind, frac):
+    """DTW value of ``a`` against every sequence of a CSR batch, in parallel.
+
+    ``a`` (n, D) float64 the expert (positions m or unit xyzw quaternions); ``flat``
+    (sum T_k, D) float64 the demos' samples, same kind; ``offsets`` (N + 1,) int64: demo k is
+    ``flat[offsets[k]:offsets[k + 1]]``; ``kind``, ``frac`` as in :func:`_dtw_single`.
+    Returns (N,) float64, m or rad.
+    """
     nseq = offsets.shape[0] - 1
     out = np.empty(nseq)
     for k in nb.prange(nseq):
@@ -332,7 +361,11 @@ def _dtw_batch_kernel(a, flat, offsets, kind, frac):
 
 @nb.njit(cache=True)
 def _dtw_path_kernel(a, b, kind, w):
-    """Full (D, L) tables with back-pointers (0 diag, 1 up = i-1, 2 left = j-1); the path."""
+    """Full (D, L) tables with back-pointers (0 diag, 1 up = i-1, 2 left = j-1); the path.
+
+    Arguments as :func:`_dtw_core`. Returns ``path`` (K, 2) int64, the index pairs ``(i, j)``
+    from (0, 0) to (n - 1, m - 1), and the DTW value ``C / K`` (m or rad).
+    """
     n = a.shape[0]
     m = b.shape[0]
     inf = np.inf

@@ -95,7 +95,11 @@ def pen_down_from_plane(
 
 @nb.njit(cache=True)
 def _pen_bbox(uv, pen):
-    """(u_min, u_max, v_min, v_max) of the pen-down samples (inf/-inf when there are none)."""
+    """(u_min, u_max, v_min, v_max) of the pen-down samples (inf/-inf when there are none).
+
+    ``uv`` (T, 2) float64: in-plane coordinates ``(right, up)`` of the samples, m
+    (:func:`writing_plane_basis`); ``pen`` (T,) bool: pen contact. Returns a (4,) float64 array, m.
+    """
     b = np.array([np.inf, -np.inf, np.inf, -np.inf])
     for k in range(uv.shape[0]):
         if pen[k]:
@@ -108,7 +112,13 @@ def _pen_bbox(uv, pen):
 
 @nb.njit(cache=True)
 def _raster_into(uv, pen, res, radius, margin, img, bbox):
-    """Map the bounding box ``bbox`` into the image and draw the path's pen-down strokes."""
+    """Map the bounding box ``bbox`` into the image and draw the path's pen-down strokes.
+
+    ``uv`` (T, 2) float64 in-plane coordinates, m; ``pen`` (T,) bool; ``res`` the image side R,
+    px; ``radius`` half the stroke width, px; ``margin`` the border left free, px; ``img``
+    (R, R) bool, in/out, indexed ``[row, col]`` with row 0 at the top; ``bbox`` (4,) float64
+    ``(u_min, u_max, v_min, v_max)``, m, the box mapped onto the image (see :func:`rasterize_path`).
+    """
     t_n = uv.shape[0]
     umin, umax, vmin, vmax = bbox[0], bbox[1], bbox[2], bbox[3]
     if umin > umax:
@@ -133,11 +143,17 @@ def _raster_into(uv, pen, res, radius, margin, img, bbox):
 
 @nb.njit(cache=True)
 def _union(a, b):
+    """The (4,) bounding box ``(u_min, u_max, v_min, v_max)`` (m) covering boxes ``a`` and ``b``."""
     return np.array([min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])])
 
 
 @nb.njit(cache=True, inline="always")
 def _stamp_segment(img, x0, y0, x1, y1, radius, r2):
+    """Set every pixel of ``img`` (R, R) bool within ``sqrt(r2)`` px of the segment (x0, y0)-(x1, y1).
+
+    Coordinates are in pixels, ``x`` the column and ``y`` the row (pixel centres at integers);
+    ``radius`` (px) bounds the pixels visited, ``r2 = radius^2 + _STROKE_EPS`` (px^2) is the test.
+    """
     res = img.shape[0]
     c_lo = max(0, int(np.floor(min(x0, x1) - radius)))
     c_hi = min(res - 1, int(np.ceil(max(x0, x1) + radius)))
@@ -160,6 +176,14 @@ def _stamp_segment(img, x0, y0, x1, y1, radius, r2):
 
 @nb.njit(parallel=True, cache=True)
 def _writing_error_kernel(ref_uv, ref_pen, uv, pen, offsets, res, radius, margin, common):
+    """Writing error of every demo of a CSR batch against the expert, in parallel.
+
+    ``ref_uv`` (T, 2) float64 and ``ref_pen`` (T,) bool: the expert's in-plane coordinates (m)
+    and pen contact; ``uv`` (sum T_k, 2) float64 and ``pen`` (sum T_k,) bool: the demos',
+    demo k at ``offsets[k]:offsets[k + 1]`` (``offsets`` (N + 1,) int64); ``res``, ``radius``,
+    ``margin`` as in :func:`_raster_into` (px); ``common``: one bounding box (the union) for
+    both images, else each its own. Returns (N,) float64 in [0, 1].
+    """
     nseq = offsets.shape[0] - 1
     ref_box = _pen_bbox(ref_uv, ref_pen)
     out = np.empty(nseq)

@@ -48,6 +48,7 @@ All N rollouts of a segment run in one parallel kernel.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -129,8 +130,44 @@ def _body_directions() -> np.ndarray:
 BODY_DIRECTIONS = _body_directions()
 
 
+class _AvoidGains(NamedTuple):
+    """The coupling's parameters as :func:`_avoid_kernel` reads them, by name (all float).
+
+    Built from :class:`AvoidOptions` by :meth:`from_options`; the kernel reads the fields by
+    attribute, so their order carries no meaning.
+    """
+
+    rho_full: float        #: density at which the coupling is at full strength, ``full_frac * rho_th``
+    rho_on: float          #: density at which the coupling starts, ``react_frac * rho_th``
+    lookahead_s: float     #: lookahead time along the velocity, s
+    lookahead_max_m: float  #: longest lookahead, m
+    gain: float            #: ``lambda_max``, m/s^2
+    gamma: float           #: weight of the tangential (steering) direction
+    heading_floor: float   #: ``h_0``, share of the gain applied when not heading into the obstacle
+    return_kp: float       #: stiffness of the return to the reference, 1/s^2
+    return_kd: float       #: damping of the return to the reference, 1/s
+    return_max: float      #: bound on the return acceleration, m/s^2
+    goal_fade_m: float     #: the coupling fades out within this distance of the goal, m
+    end_fade: float        #: ... and over this last fraction of the segment's duration
+
+    @classmethod
+    def from_options(cls, o: "AvoidOptions") -> "_AvoidGains":
+        return cls(
+            rho_full=float(o.full_frac * o.rho_th), rho_on=float(o.react_frac * o.rho_th),
+            lookahead_s=float(o.lookahead_s), lookahead_max_m=float(o.lookahead_max_m), gain=float(o.gain),
+            gamma=float(o.gamma), heading_floor=float(o.heading_floor), return_kp=float(o.return_kp),
+            return_kd=float(o.return_kd), return_max=float(o.return_max), goal_fade_m=float(o.goal_fade_m),
+            end_fade=float(o.end_fade))
+
+
+# The eight packed arrays of a DensityField, in the order of DensityField.kernel_args():
+# params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f
+# (see fte.scene.density.field_density_at).
+
+
 @nb.njit(cache=True, inline="always")
 def _smoothstep(x):
+    """``3 x^2 - 2 x^3`` clamped to [0, 1] (0 for ``x <= 0``, 1 for ``x >= 1``); x dimensionless."""
     if x <= 0.0:
         return 0.0
     if x >= 1.0:
@@ -139,12 +176,38 @@ def _smoothstep(x):
 
 
 @nb.njit(cache=True)
-def _body_eval(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, n, px, py, pz, body, grad, power):
-    """Max obstacle density over the body samples at (px, py, pz); adds the gradients to grad."""
+def _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses, active, n,
+               px, py, pz, body, grad, power):
+    """Largest obstacle density over the end-effector body samples around one point.
+
+    Parameters
+    ----------
+    params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f : arrays
+        ``DensityField.kernel_args()`` (:func:`fte.scene.density.field_density_at`).
+    poses : (L, P, 3, 4) float64
+        ``[R | t]`` world_from_object per layer and demo (``P = 1``: shared by all demos).
+    active : (L,) bool
+        Layers that count as obstacles.
+    n : int
+        Demo index into the pose axis.
+    px, py, pz : float
+        End-effector centre, world frame, m.
+    body : (B, 3) float64
+        Offsets of the body samples from the centre, world axes, m (row 0 the centre).
+    grad : (3,) float64, in/out
+        The p-norm field's gradient (1/m, world frame) at every body sample is added to it.
+    power : float
+        The field's p-norm power (:func:`fte.scene.obstacles.from_power_sum`).
+
+    Returns
+    -------
+    float
+        The largest (dimensionless) obstacle density over the body samples.
+    """
     rmax = 0.0
     for b in range(body.shape[0]):
-        s, sx, sy, sz = field_density_at(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, n,
-                                         px + body[b, 0], py + body[b, 1], pz + body[b, 2])
+        s, sx, sy, sz = field_density_at(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f,
+                                         poses, active, n, px + body[b, 0], py + body[b, 1], pz + body[b, 2])
         r, gx, gy, gz = from_power_sum(s, sx, sy, sz, power)
         if r > rmax:
             rmax = r
@@ -156,12 +219,74 @@ def _body_eval(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, n, px, py,
 
 @nb.njit(cache=True, parallel=True)
 def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau, t_fine, sub,
-                  fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, body, prm, power,
-                  y_out, v_out, rho_out):
+                  params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses, active, body,
+                  gains, power, y_out, v_out, rho_out):
+    """Obstacle-coupled rollout of one position DMP segment for N demos (module docstring).
+
+    Call it through :func:`_run_avoid_kernel`, which passes every argument by name. Positions
+    are in the world (robot base) frame, m; the DMP state is ``z = y - g`` (m) and the phase
+    velocity ``v = tau dy/dt`` (m). F is the number of fine time samples (the sample times
+    refined ``sub`` times), T = (F - 1) / sub + 1 the number of output samples.
+
+    Parameters
+    ----------
+    phi : (F - 1, 2, 2) float64
+        Exact transition matrix of the linear transformation system over each fine step,
+        ``[z, v]`` at step k to step k + 1 (:func:`fte.motion.dmp.discretize`).
+    g0, g1 : (F - 1, 2) float64
+        First-order-hold input weights of the forcing at the step's start and end.
+    forcing : (F, 3) float64
+        The fitted forcing term ``f(s(t))`` at the fine times, per axis of the expert's
+        segment (mapped per demo by ``s_map``).
+    blend_f : (F,) float64
+        Weight ``c_k`` of the goal-offset spread at the fine times.
+    delta : (N, 3) float64
+        Goal offset spread over the segment, per demo, m.
+    s_map : (N, 3, 3) float64
+        Forcing map ``S_i`` per demo (:func:`fte.motion.dmp.forcing_transform`).
+    goal : (N, 3) float64
+        Segment goals, m.
+    y0, v0 : (N, 3) float64
+        Start positions (m) and phase velocities (m).
+    tau : float
+        Temporal scale, s.
+    t_fine : (F,) float64
+        Fine sample times from the segment start, s.
+    sub : int
+        Fine steps per output sample.
+    params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f : arrays
+        ``DensityField.kernel_args()``.
+    poses : (L, P, 3, 4) float64
+        Layer poses per demo (``P = N``) or shared (``P = 1``), world frame.
+    active : (L,) bool
+        Layers that count as obstacles.
+    body : (B, 3) float64
+        End-effector body sample offsets, m.
+    gains : _AvoidGains
+        The coupling's parameters, read by name.
+    power : float
+        The field's p-norm power.
+    y_out : (N, T, 3) float64, out
+        Positions at the output samples, m.
+    v_out : (N, T, 3) float64, out
+        Phase velocities at the output samples, m.
+    rho_out : (N, T) float64, out
+        Body density at the output samples (dimensionless).
+    """
     n_demo = goal.shape[0]
     n_fine = t_fine.shape[0]
-    r_full, r_on, la_s, la_max, gain, gamma, h0, kp, kd, amax, fade_m, end_fade = (
-        prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10], prm[11])
+    r_full = gains.rho_full
+    r_on = gains.rho_on
+    la_s = gains.lookahead_s
+    la_max = gains.lookahead_max_m
+    gain = gains.gain
+    gamma = gains.gamma
+    h0 = gains.heading_floor
+    kp = gains.return_kp
+    kd = gains.return_kd
+    amax = gains.return_max
+    fade_m = gains.goal_fade_m
+    end_fade = gains.end_fade
     t_end = t_fine[n_fine - 1]
     for i in nb.prange(n_demo):
         z = np.empty(3)
@@ -194,8 +319,8 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             grad[0] = 0.0
             grad[1] = 0.0
             grad[2] = 0.0
-            r_now = _body_eval(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, i, px, py, pz, body, grad,
-                               power)
+            r_now = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
+                               active, i, px, py, pz, body, grad, power)
             if k % sub == 0:
                 j = k // sub
                 rho_out[i, j] = r_now
@@ -210,8 +335,8 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             r_b = r_now
             if speed > 1e-6:
                 d = min(speed * la_s, la_max) / speed
-                r_la = _body_eval(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active, i,
-                                  px + yd0 * d, py + yd1 * d, pz + yd2 * d, body, grad, power)
+                r_la = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
+                                  active, i, px + yd0 * d, py + yd1 * d, pz + yd2 * d, body, grad, power)
                 if r_la > r_b:
                     r_b = r_la
             gate = _smoothstep((r_b - r_on) / (r_full - r_on))
@@ -279,6 +404,46 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
                 vv = vr[a]
                 zr[a] = phi[k, 0, 0] * zz + phi[k, 0, 1] * vv + g0[k, 0] * f_now[a] + g1[k, 0] * f_next[a]
                 vr[a] = phi[k, 1, 0] * zz + phi[k, 1, 1] * vv + g0[k, 1] * f_now[a] + g1[k, 1] * f_next[a]
+
+
+def _run_avoid_kernel(
+    *,
+    phi: np.ndarray,
+    g0: np.ndarray,
+    g1: np.ndarray,
+    forcing: np.ndarray,
+    blend_forcing: np.ndarray,
+    goal_spread: np.ndarray,
+    forcing_map: np.ndarray,
+    goal: np.ndarray,
+    y0: np.ndarray,
+    v0: np.ndarray,
+    tau: float,
+    t_fine: np.ndarray,
+    substeps: int,
+    field,
+    poses: np.ndarray,
+    active: np.ndarray,
+    body: np.ndarray,
+    gains: _AvoidGains,
+    power: float,
+    y_out: np.ndarray,
+    v_out: np.ndarray,
+    rho_out: np.ndarray,
+) -> None:
+    """Run :func:`_avoid_kernel` with every argument passed by name (shapes and units there).
+
+    ``blend_forcing`` is the kernel's ``blend_f``, ``goal_spread`` its ``delta``,
+    ``forcing_map`` its ``s_map``, ``substeps`` its ``sub``; ``field`` is a
+    :class:`~fte.scene.density.DensityField`, whose packed arrays are passed by name too.
+    """
+    (params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f) = field.kernel_args()
+    _avoid_kernel(
+        phi=phi, g0=g0, g1=g1, forcing=forcing, blend_f=blend_forcing, delta=goal_spread, s_map=forcing_map,
+        goal=goal, y0=y0, v0=v0, tau=tau, t_fine=t_fine, sub=substeps,
+        params=params, cell_start=cell_start, items=items, oversized=oversized, grids=grids, inv_cells=inv_cells,
+        layer_i=layer_i, layer_f=layer_f, poses=poses, active=active, body=body, gains=gains, power=power,
+        y_out=y_out, v_out=v_out, rho_out=rho_out)
 
 
 def _refine(t: np.ndarray, m: int) -> np.ndarray:
@@ -350,27 +515,51 @@ def rollout_avoid(
         blend_f = _interp_rows(t_fine, t, dmp.blend_forcing[:, None])[:, 0]
     dl = np.zeros((n, 3)) if delta is None else np.asarray(delta, dtype=np.float64)
     body = BODY_DIRECTIONS[:1]  # the field is inflated by the end-effector radius: sample its centre
-    prm = np.array([o.full_frac * o.rho_th, o.react_frac * o.rho_th, o.lookahead_s, o.lookahead_max_m, o.gain, o.gamma,
-                    o.heading_floor, o.return_kp, o.return_kd, o.return_max, o.goal_fade_m, o.end_fade])
     y = np.empty((n, len(t), 3))
     v = np.empty((n, len(t), 3))
     rho = np.empty((n, len(t)))
     c = np.ascontiguousarray
-    _avoid_kernel(c(phi), c(g0), c(g1), c(forcing), c(blend_f), c(dl), c(transform, dtype=np.float64), c(g, dtype=np.float64),
-                  c(y0, dtype=np.float64), c(v0, dtype=np.float64), float(dmp.tau), c(t_fine), m,
-                  *field.kernel_args(), c(pose_array), c(active), c(body), prm, float(power), y, v, rho)
+    _run_avoid_kernel(
+        phi=c(phi), g0=c(g0), g1=c(g1), forcing=c(forcing), blend_forcing=c(blend_f), goal_spread=c(dl),
+        forcing_map=c(transform, dtype=np.float64), goal=c(g, dtype=np.float64), y0=c(y0, dtype=np.float64),
+        v0=c(v0, dtype=np.float64), tau=float(dmp.tau), t_fine=c(t_fine), substeps=m, field=field,
+        poses=c(pose_array), active=c(active), body=c(body), gains=_AvoidGains.from_options(o), power=float(power),
+        y_out=y, v_out=v, rho_out=rho)
     return y, v, rho
 
 
 @nb.njit(cache=True, parallel=True)
-def _body_density_kernel(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, active_k, seg_of, pos, body, power, out):
+def _body_density_kernel(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses, active_k,
+                         seg_of, pos, body, power, out):
+    """Largest obstacle density over the body samples at every sample of every demo.
+
+    Parameters
+    ----------
+    params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f : arrays
+        ``DensityField.kernel_args()``.
+    poses : (L, P, 3, 4) float64
+        Layer poses per demo (``P = N``) or shared (``P = 1``), world frame.
+    active_k : (K, L) bool
+        Obstacle layers of each segment.
+    seg_of : (T,) int64
+        Segment of each sample.
+    pos : (N, T, 3) float64
+        End-effector centres, world frame, m.
+    body : (B, 3) float64
+        Body sample offsets from the centre, m.
+    power : float
+        The field's p-norm power (the density is ``s ** (1 / power)`` of the power sum ``s``).
+    out : (N, T) float64, out
+        Body density (dimensionless).
+    """
     n, t_n = pos.shape[0], pos.shape[1]
     for i in nb.prange(n):
         for k in range(t_n):
             act = active_k[seg_of[k]]
             rmax = 0.0
             for b in range(body.shape[0]):
-                s = field_density_value_at(fa0, fa1, fa2, fa3, fa4, fa5, fa6, fa7, poses, act, i,
+                s = field_density_value_at(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f,
+                                           poses, act, i,
                                            pos[i, k, 0] + body[b, 0], pos[i, k, 1] + body[b, 1],
                                            pos[i, k, 2] + body[b, 2])
                 r = s ** (1.0 / power) if s > 0.0 else 0.0
@@ -418,9 +607,12 @@ def body_density(
         seg_of[bounds[k]:] = k
     body = BODY_DIRECTIONS * ee_radius_m if ee_radius_m > 0 else BODY_DIRECTIONS[:1]
     out = np.empty(pos.shape[:2])
-    _body_density_kernel(*field.kernel_args(), np.ascontiguousarray(pose_array),
-                         np.ascontiguousarray(active_per_segment), seg_of, pos, np.ascontiguousarray(body),
-                         float(power), out)
+    (params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f) = field.kernel_args()
+    _body_density_kernel(
+        params=params, cell_start=cell_start, items=items, oversized=oversized, grids=grids, inv_cells=inv_cells,
+        layer_i=layer_i, layer_f=layer_f, poses=np.ascontiguousarray(pose_array),
+        active_k=np.ascontiguousarray(active_per_segment), seg_of=seg_of, pos=pos, body=np.ascontiguousarray(body),
+        power=float(power), out=out)
     return out
 
 

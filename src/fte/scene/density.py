@@ -250,7 +250,13 @@ class DensityIndex:
 
 @nb.njit(cache=True)
 def _add_gaussian(params, g, x, y, z, cutoff_d2, floor, rho, gx, gy, gz):
-    """Add row ``g``'s cut-off kernel and its gradient to the running sums."""
+    """Add row ``g``'s cut-off kernel and its gradient to the running sums.
+
+    ``params`` (N, 10) float64 is :attr:`DensityIndex.params` (mean m, inverse covariance
+    upper triangle 1/m^2, opacity); ``x, y, z`` the point in the index's frame (m);
+    ``cutoff_d2 = k^2`` and ``floor = exp(-k^2 / 2)``; ``rho`` (dimensionless) and
+    ``gx, gy, gz`` (1/m) the running sums. Returns the updated ``(rho, gx, gy, gz)``.
+    """
     dx = x - params[g, 0]
     dy = y - params[g, 1]
     dz = z - params[g, 2]
@@ -269,6 +275,7 @@ def _add_gaussian(params, g, x, y, z, cutoff_d2, floor, rho, gx, gy, gz):
 
 @nb.njit(cache=True)
 def _add_gaussian_value(params, g, x, y, z, cutoff_d2, floor, rho):
+    """Add row ``g``'s cut-off kernel to the running density ``rho``; arguments as :func:`_add_gaussian`."""
     dx = x - params[g, 0]
     dy = y - params[g, 1]
     dz = z - params[g, 2]
@@ -281,7 +288,11 @@ def _add_gaussian_value(params, g, x, y, z, cutoff_d2, floor, rho):
 
 @nb.njit(cache=True)
 def _cell_of(grids, inv_cells, lev, x, y, z):
-    """CSR cell of a point at one level, or -1 outside that level's grid."""
+    """CSR cell of a point at one level, or -1 outside that level's grid.
+
+    ``grids`` (G, 7) int64 and ``inv_cells`` (G,) float64 (1/m) as in :class:`DensityIndex`;
+    ``lev`` the level; ``x, y, z`` the point in the index's frame (m).
+    """
     inv = inv_cells[lev]
     # Same arithmetic as the build (floor(coord * inv_cell)); NaN fails every comparison.
     fx = np.floor(x * inv) - grids[lev, 1]
@@ -361,6 +372,24 @@ def density_value_at(params, cell_start, items, oversized, grids, inv_cells, cut
 @nb.njit(cache=True, parallel=True)
 def _query_kernel(params, cell_start, items, oversized, grids, inv_cells, cutoff_d2, floor,
                   pts, order, rho, grad):
+    """Density and gradient of one index at many points, in parallel.
+
+    Parameters
+    ----------
+    params, cell_start, items, oversized, grids, inv_cells, cutoff_d2, floor
+        ``DensityIndex.kernel_args()``: params (N, 10) float64 (mean m, inverse covariance
+        upper triangle 1/m^2, opacity), CSR cell pointers (C + 1,) int64 and rows (nnz,) int32,
+        oversized rows (K,) int32, grids (G, 7) int64, 1/cell (G,) float64 (1/m),
+        ``k_sigma^2`` and ``exp(-k_sigma^2 / 2)``.
+    pts : (M, 3) float64
+        Points in the index's frame, m.
+    order : (M,) int64
+        Visiting order of the points (a permutation, :func:`_locality_order`).
+    rho : (M,) float64, out
+        Density (dimensionless).
+    grad : (M, 3) float64, out
+        Gradient, 1/m, index frame.
+    """
     for i in nb.prange(order.shape[0]):
         p = order[i]
         r, gx, gy, gz = density_at(params, cell_start, items, oversized, grids, inv_cells,
@@ -374,6 +403,7 @@ def _query_kernel(params, cell_start, items, oversized, grids, inv_cells, cutoff
 @nb.njit(cache=True, parallel=True)
 def _density_kernel(params, cell_start, items, oversized, grids, inv_cells, cutoff_d2, floor,
                     pts, order, rho):
+    """Density only of one index at many points, in parallel; arguments as :func:`_query_kernel`."""
     for i in nb.prange(order.shape[0]):
         p = order[i]
         rho[p] = density_value_at(params, cell_start, items, oversized, grids, inv_cells,
@@ -447,7 +477,10 @@ def density(index: DensityIndex, points: np.ndarray) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _counting_sort(keys, nkeys):
-    """Stable permutation sorting ``keys`` (0 <= key < nkeys)."""
+    """Stable permutation sorting ``keys`` (0 <= key < nkeys).
+
+    ``keys`` (n,) int64; returns the (n,) int64 permutation ``perm`` with ``keys[perm]`` sorted.
+    """
     start = np.zeros(nkeys + 1, np.int64)
     for i in range(keys.shape[0]):
         start[keys[i] + 1] += 1
@@ -463,7 +496,12 @@ def _counting_sort(keys, nkeys):
 
 @nb.njit(cache=True)
 def _count_pass(lo, hi, dims, base, counts):
-    """Pass 1: how many Gaussians list each cell (cell ``c`` counted in ``counts[c + 1]``)."""
+    """Pass 1: how many Gaussians list each cell (cell ``c`` counted in ``counts[c + 1]``).
+
+    ``lo, hi`` (n, 3) int64: first and last cell per axis of each Gaussian's k-sigma box,
+    relative to the level's grid; ``dims`` (3,) int64 the grid's cells per axis; ``base`` the
+    level's first CSR cell; ``counts`` (C + 1,) int64, in/out.
+    """
     ny = dims[1]
     nz = dims[2]
     for g in range(lo.shape[0]):
@@ -476,7 +514,12 @@ def _count_pass(lo, hi, dims, base, counts):
 
 @nb.njit(cache=True)
 def _fill_pass(lo, hi, dims, base, rows, cursor, items):
-    """Pass 2: write Gaussian ``rows[g]`` into its cells' next free slots (``cursor``)."""
+    """Pass 2: write Gaussian ``rows[g]`` into its cells' next free slots (``cursor``).
+
+    ``lo, hi, dims, base`` as in :func:`_count_pass`; ``rows`` (n,) int32 the ``params`` row of
+    each Gaussian; ``cursor`` (C,) int64 next free slot per cell, in/out; ``items`` (nnz,) int32,
+    out.
+    """
     ny = dims[1]
     nz = dims[2]
     for g in range(lo.shape[0]):
@@ -550,7 +593,12 @@ def _gaussian_arrays(src: Any) -> tuple[np.ndarray, ...]:
 
 @nb.njit(cache=True, parallel=True)
 def _inverse_kernel(r, s, inv, diag):
-    """``inv`` = upper triangle of ``R diag(1/s^2) R^T``, ``diag`` = diagonal of ``R diag(s^2) R^T``."""
+    """``inv`` = upper triangle of ``R diag(1/s^2) R^T``, ``diag`` = diagonal of ``R diag(s^2) R^T``.
+
+    ``r`` (N, 3, 3) float64 rotations (object from Gaussian axes); ``s`` (N, 3) float64 standard
+    deviations, m; ``inv`` (N, 6) float64 out, ``xx, xy, xz, yy, yz, zz`` in 1/m^2; ``diag``
+    (N, 3) float64 out, variances in m^2.
+    """
     for n in nb.prange(r.shape[0]):
         w0 = 1.0 / (s[n, 0] * s[n, 0])
         w1 = 1.0 / (s[n, 1] * s[n, 1])
@@ -761,7 +809,11 @@ _LI_NCOLS = 10
 
 @nb.njit(cache=True)
 def _to_object(poses, li, pi, x, y, z):
-    """p_obj = R^T (p - t) for layer ``li``, demo ``pi``."""
+    """p_obj = R^T (p - t) for layer ``li``, demo ``pi``.
+
+    ``poses`` (L, P, 3, 4) float64 ``[R | t]`` world_from_object (t in m); ``x, y, z`` a world
+    point, m. Returns the point in the layer's frame, m.
+    """
     px = x - poses[li, pi, 0, 3]
     py = y - poses[li, pi, 1, 3]
     pz = z - poses[li, pi, 2, 3]
@@ -819,7 +871,13 @@ def field_density_at(params, cell_start, items, oversized, grids, inv_cells, lay
 @nb.njit(cache=True)
 def field_density_value_at(params, cell_start, items, oversized, grids, inv_cells, layer_i,
                            layer_f, poses, active, n, x, y, z):
-    """Density only of all active layers; same arguments as :func:`field_density_at`."""
+    """Density only of all active layers; same arguments as :func:`field_density_at`.
+
+    Returns
+    -------
+    rho : float
+        Sum over the active layers (dimensionless); NaN for a non-finite point (with a layer active).
+    """
     # int64 on both branches: a uint64 prange index unified with 0 would become float64.
     pi = np.int64(n) if poses.shape[1] > 1 else np.int64(0)
     rho = 0.0
@@ -837,6 +895,28 @@ def field_density_value_at(params, cell_start, items, oversized, grids, inv_cell
 @nb.njit(cache=True, parallel=True)
 def _field_query_kernel(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f,
                         poses, active, pts, order, per_demo, rho, grad):
+    """Density and world-frame gradient of a field at many points, in parallel.
+
+    Parameters
+    ----------
+    params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f
+        ``DensityField.kernel_args()`` (the layers' index arrays concatenated, ``layer_i``
+        (L, 10) int64 slice bounds per layer, ``layer_f`` (L, 2) float64 cutoff and floor).
+    poses : (L, P, 3, 4) float64
+        ``[R | t]`` world_from_object per layer and demo (``P = 1``: shared by all points).
+    active : (L,) bool
+        Layers to include.
+    pts : (M, 3) float64
+        World points, m; point ``p`` belongs to demo ``p // per_demo``.
+    order : (M,) int64
+        Visiting order of the points (a permutation).
+    per_demo : int
+        Points per demo (the pose index of point ``p`` is ``p // per_demo``).
+    rho : (M,) float64, out
+        Density (dimensionless).
+    grad : (M, 3) float64, out
+        Gradient, 1/m, world frame.
+    """
     for i in nb.prange(order.shape[0]):
         p = order[i]
         r, gx, gy, gz = field_density_at(params, cell_start, items, oversized, grids, inv_cells,
@@ -851,6 +931,7 @@ def _field_query_kernel(params, cell_start, items, oversized, grids, inv_cells, 
 @nb.njit(cache=True, parallel=True)
 def _field_density_kernel(params, cell_start, items, oversized, grids, inv_cells, layer_i,
                           layer_f, poses, active, pts, order, per_demo, rho):
+    """Density only of a field at many points, in parallel; arguments as :func:`_field_query_kernel`."""
     for i in nb.prange(order.shape[0]):
         p = order[i]
         rho[p] = field_density_value_at(params, cell_start, items, oversized, grids, inv_cells,
