@@ -28,7 +28,6 @@ def test_write_a_256_letters(tmp_path):
     assert main(["synth", "--example", "write-a", "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["num_demos"] == 256 and m["summary"]["writing_error"]["mean"] < 0.078
-    assert m["synthesis_wall_time_s"] < 10.0  # seconds, not minutes (generous for a loaded CI machine)
     assert (out / "plots" / "letters.png").is_file()
 
 

@@ -10,6 +10,8 @@ import pytest
 from fte.cli import main
 from fte.pipeline import run_eval
 
+import _metric_reference as R  # tests/_metric_reference.py
+
 
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory):
@@ -54,6 +56,24 @@ def test_bench_metrics_match_fte_eval(bench_run, method):
     for k in ("dtw_pos_m", "dtw_ori_rad", "goal_err_pos_m"):
         assert ev[k]["mean"] == pytest.approx(res[k]["mean"], rel=1e-3, abs=1e-6), k
     assert ev["writing_error"]["mean"] == pytest.approx(res["writing_error"]["mean"], abs=0.01)
+
+
+@pytest.mark.parametrize("method", ["fte-oa", "trajopt", "planner"])
+def test_bench_metrics_match_a_plain_numpy_reference(bench_run, method):
+    # The DTW and goal-error summaries of bench.json, recomputed from the arrays in demos.h5 by
+    # the plain-numpy reference (not fte's metric code); demos.h5 holds float32 poses.
+    res = json.loads((bench_run / "bench.json").read_text())["methods"][method]["summary"]
+    (expert,) = R.read_demos(bench_run / "example" / "expert.h5")
+    demos = R.read_demos(bench_run / method / "demos.h5")
+    want = {
+        "dtw_pos_m": [R.dtw_position(expert["pos"], d["pos"]) for d in demos],
+        "dtw_ori_rad": [R.dtw_orientation(expert["quat"], d["quat"]) for d in demos],
+        "goal_err_pos_m": [R.goal_error(d["pos"], d["attrs"]["fte_goals_pos"], d["attrs"]["fte_segment_bounds"])
+                           for d in demos],
+    }
+    for k, v in want.items():
+        for stat, f in (("mean", np.mean), ("min", np.min), ("max", np.max)):
+            assert res[k][stat] == pytest.approx(f(v), rel=1e-4, abs=1e-6), (k, stat)
 
 
 def test_synth_with_a_baseline_method(tmp_path):

@@ -12,6 +12,8 @@ from fte.cli import main
 from fte.io.actions import poses_from_actions
 from fte.rotations import geodesic_angle
 
+import _metric_reference as R  # tests/_metric_reference.py
+
 
 def test_example_list(capsys):
     assert main(["example", "list"]) == 0
@@ -77,6 +79,23 @@ def test_eval_matches_synth(synth_run, tmp_path, capsys):
         b = [r[k] for r in sy["per_demo"]]
         # demos.h5 stores float32 poses: metrics agree to float32 precision.
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 if k != "writing_error" else 0.02)
+
+
+def test_synth_metrics_match_a_plain_numpy_reference(synth_run):
+    # metrics.json's per-demo DTW and goal errors, recomputed from the arrays in demos.h5 by the
+    # plain-numpy reference (not fte's metric code); demos.h5 holds float32 poses.
+    sy = json.loads((synth_run / "metrics.json").read_text())["per_demo"]
+    (expert,) = R.read_demos(synth_run / "example" / "expert.h5")
+    demos = R.read_demos(synth_run / "demos.h5")
+    assert len(demos) == len(sy) == 12
+    want = {
+        "dtw_pos_m": [R.dtw_position(expert["pos"], d["pos"]) for d in demos],
+        "dtw_ori_rad": [R.dtw_orientation(expert["quat"], d["quat"]) for d in demos],
+        "goal_err_pos_m": [R.goal_error(d["pos"], d["attrs"]["fte_goals_pos"], d["attrs"]["fte_segment_bounds"])
+                           for d in demos],
+    }
+    for k, v in want.items():
+        np.testing.assert_allclose([r[k] for r in sy], v, rtol=1e-4, atol=1e-6, err_msg=k)
 
 
 def test_segment_command(synth_run, tmp_path, capsys):

@@ -364,6 +364,37 @@ def test_work_counter_hands_out_each_chunk_once():
     assert np.all(hits == 1) and ctr[0] == len(hits) + 4  # each worker overshoots once
 
 
+def _cpu_render_conventions():
+    """What a CPU render of one point-like Gaussian shows, in gsplat's terms.
+
+    The Gaussian (scale 1 um, so its own 2D footprint is ~1e-9 px^2) sits where the pinhole model
+    projects it onto the centre of an off-axis pixel. Its alpha falls off over the neighbouring
+    pixel (1 px away) as ``o exp(-1 / (2 eps2d))``: that gives the dilation ``eps2d``. The peak
+    alpha is the opacity itself when the dilation is not compensated ("classic"; "antialiased"
+    would scale it by ``sqrt(det S / det(S + eps2d I))``, about 1e-8 here). The depth there is
+    ``z`` if depth is the expected (alpha-normalised) depth ("RGB+ED"), ``o z`` if accumulated.
+    """
+    w, h, z, o = 21, 17, 2.0, 0.5
+    cam = Camera.from_fov(w, h, np.deg2rad(50))  # at the origin, looking along +z
+    row, col = 12, 4
+    K = cam.K
+    x = (col + 0.5 - K[0, 2]) * z / K[0, 0]
+    y = (row + 0.5 - K[1, 2]) * z / K[1, 1]
+    g = (np.array([[x, y, z]], np.float32), np.array([[1, 0, 0, 0]], np.float32), np.full((1, 3), 1e-6, np.float32),
+         np.array([o], np.float32), np.full((1, 1, 3), 0.5, np.float32))
+    r = render(*g, cam.viewmat, cam.K, w, h)
+    a = r.alpha.astype(np.float64)
+    peak = np.unravel_index(np.argmax(a), a.shape)
+    side = [a[row, col - 1], a[row, col + 1], a[row - 1, col], a[row + 1, col]]
+    eps2d = float(-0.5 / np.log(np.mean(side) / a[row, col]))
+    return {
+        "eps2d": eps2d,
+        "camera_model": "pinhole" if peak == (row, col) and np.ptp(side) < 1e-6 else "other",
+        "rasterize_mode": "classic" if abs(a[row, col] - o) < 1e-6 else "antialiased",
+        "render_mode": "RGB+ED" if abs(r.depth[row, col] - z) < 1e-5 else "RGB+D",
+    }
+
+
 def test_gsplat_args():
     rng = np.random.default_rng(0)
     m, q, s, o, sh = random_gaussians(rng, 12, 3)
@@ -376,10 +407,20 @@ def test_gsplat_args():
     assert kw["backgrounds"].shape == (1, 3) and kw["sh_degree"] == 2
     assert np.allclose(kw["viewmats"][0], cam.viewmat) and np.allclose(kw["quats"], q)
     assert (kw["width"], kw["height"], kw["near_plane"], kw["far_plane"]) == (W, H, 0.05, 20.0)
-    assert kw["eps2d"] == 0.3 and kw["packed"] is False and kw["render_mode"] == "RGB+ED"
-    assert kw["rasterize_mode"] == "classic" and kw["camera_model"] == "pinhole"
+    # The conventions gsplat is asked for are the ones the CPU renderer is measured to follow.
+    conv = _cpu_render_conventions()
+    assert kw["eps2d"] == pytest.approx(conv["eps2d"], rel=1e-4)
+    assert kw["render_mode"] == conv["render_mode"] and kw["rasterize_mode"] == conv["rasterize_mode"]
+    assert kw["camera_model"] == conv["camera_model"]
+    assert kw["packed"] is False  # the backend reads gsplat's unpacked [C, H, W, ...] outputs
     assert all(v.dtype == np.float32 for v in kw.values() if isinstance(v, np.ndarray))
+
+
+def test_gsplat_args_torch():
     torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(0)
+    m, q, s, o, sh = random_gaussians(rng, 12, 3)
+    cam = camera()
     kt = to_gsplat_args(m, q, s, o, sh, cam.viewmat, cam.K, W, H, torch_module=torch, device="cpu")
     assert isinstance(kt["means"], torch.Tensor) and tuple(kt["viewmats"].shape) == (1, 4, 4)
     assert kt["sh_degree"] == 3
