@@ -280,14 +280,14 @@ def test_icp_source_missing_an_object_converges():
 
 
 def test_acceleration_reaches_the_plain_icp_fixed_point(monkeypatch):
-    import fte.scene.align as align_mod
+    import fte.scene.icp as icp_mod
 
     src, tgt, truth = _partial_noisy_pair(0, n=8000)
     axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
     near = Sim3(truth.scale * 1.05, Rotation.from_rotvec(np.deg2rad(8) * axis).as_matrix() @ truth.rotation,
                 truth.translation + 0.03 * truth.scale)
     fast = icp(src, tgt, with_scale=True, init=near, max_iterations=300)
-    monkeypatch.setattr(align_mod, "_AA_MEMORY", 0)
+    monkeypatch.setattr(icp_mod, "_AA_MEMORY", 0)
     plain = icp(src, tgt, with_scale=True, init=near, max_iterations=300)
     assert fast.converged and plain.converged
     assert fast.iterations < plain.iterations
@@ -461,6 +461,22 @@ def test_load_points_formats(tmp_path):
     np.testing.assert_array_equal(load_points(tmp_path / "f.csv"), pts)
     (tmp_path / "g.txt").write_text("# scan\n" + "\n".join("\t".join(repr(float(c)) for c in p) + "  # pt" for p in pts))
     np.testing.assert_array_equal(load_points(tmp_path / "g.txt"), pts)
+
+
+def test_load_points_list_element_before_vertex_and_ascii_float(tmp_path):
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(5, 3))
+    # binary: a face element with a variable-length list property before the vertices
+    faces = b"".join(bytes([k]) + np.arange(k, dtype="<i4").tobytes() for k in (3, 4))
+    lines = ["ply", "format binary_little_endian 1.0", "element face 2", "property list uchar int vertex_indices",
+             "element vertex 5", "property double x", "property double y", "property double z", "end_header"]
+    (tmp_path / "m.ply").write_bytes(("\n".join(lines) + "\n").encode() + faces + pts.astype("<f8").tobytes())
+    np.testing.assert_array_equal(load_points(tmp_path / "m.ply"), pts)
+    # ascii 'float' properties read as the declared float32, like the same values in a binary file
+    rows = "\n".join(" ".join(repr(float(c)) for c in p) for p in pts)
+    (tmp_path / "f.ply").write_bytes(_ply_header("ascii", 5, [("float", "x"), ("float", "y"), ("float", "z")])
+                                     + rows.encode() + b"\n")
+    np.testing.assert_array_equal(load_points(tmp_path / "f.ply"), pts.astype(np.float32).astype(np.float64))
 
 
 def test_load_points_reads_3dgs_ply_centres(tmp_path):

@@ -1,6 +1,5 @@
 """Robot model: URDF loading, bad input, and the numba kinematics against pinocchio's own."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
