@@ -10,24 +10,27 @@ import pytest
 from fte.cli import main
 
 
-def test_push_pick_place_obstacle_avoidance_256(tmp_path):
+# The issues' figures are for 256 demos (slow); a smaller run of the same demos 0..n-1 is the fast check.
+@pytest.mark.parametrize("n", [48, pytest.param(256, marks=pytest.mark.slow)])
+def test_push_pick_place_obstacle_avoidance(tmp_path, n):
     out = tmp_path / "ppp"
     assert main(["synth", "--example", "push-pick-place", "--out", str(out), "--no-render", "--no-plots",
-                 "--compare-oa", "--quiet"]) == 0
+                 "--compare-oa", "--quiet", "--num-demos", str(n)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     c = m["compare_oa"]
-    assert m["num_demos"] == 256
+    assert m["num_demos"] == n
     assert c["oa_on"]["collision_rate"] == 0.0
     assert c["oa_off"]["collision_rate"] > 0.2  # a clearly visible share hits the plant
     assert c["dtw_pos_ratio_on_over_off"] < 1.5
     assert m["summary"]["goal_err_pos_m"]["max"] < 5e-3  # every segment reaches its perturbed goal
 
 
-def test_write_a_256_letters(tmp_path):
+@pytest.mark.parametrize("n", [48, pytest.param(256, marks=pytest.mark.slow)])
+def test_write_a_letters(tmp_path, n):
     out = tmp_path / "wa"
-    assert main(["synth", "--example", "write-a", "--out", str(out), "--quiet"]) == 0
+    assert main(["synth", "--example", "write-a", "--out", str(out), "--quiet", "--num-demos", str(n)]) == 0
     m = json.loads((out / "metrics.json").read_text())
-    assert m["num_demos"] == 256 and m["summary"]["writing_error"]["mean"] < 0.078
+    assert m["num_demos"] == n and m["summary"]["writing_error"]["mean"] < 0.078
     assert (out / "plots" / "letters.png").is_file()
 
 
