@@ -27,6 +27,43 @@ def trajectory(steps: int):
     return t, y
 
 
+def _unwrap_loop(r):
+    # The former Python loop of fte.rotations.unwrap_rotvec: the anchor of the pose-fit row.
+    r = np.array(r, dtype=np.float64, copy=True)
+    for k in range(1, len(r)):
+        n = np.linalg.norm(r[k])
+        if n < 1e-12:
+            continue
+        axis = r[k] / n
+        cands = [r[k] + j * 2.0 * np.pi * axis for j in (-2, -1, 0, 1, 2)]
+        dists = [np.linalg.norm(c - r[k - 1]) for c in cands]
+        r[k] = cands[int(np.argmin(dists))]
+    return r
+
+
+def pose_fit(steps: int = 1000) -> list[dict]:
+    """``fte.fit`` of one pose segment of ``steps`` samples whose orientation turns (0.5 rad)."""
+    from scipy.spatial.transform import Rotation
+
+    import fte.rotations as rot
+    from fte.demo import Segment, make_demo
+    from fte.motion.skill import fit
+
+    t, y = trajectory(steps)
+    rv = np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.7 * t), 0.1 * t], 1)
+    demo = make_demo(t, y, (Rotation.from_quat([1.0, 0, 0, 0]) * Rotation.from_rotvec(rv)).as_quat(), np.zeros(steps))
+    seg = [Segment(0, 0, steps - 1, 0.0)]
+    ours = median_time(lambda: fit(demo, seg), repeat=21)
+    compiled = rot.unwrap_rotvec
+    try:
+        rot.unwrap_rotvec = _unwrap_loop  # quat_log_chart looks it up in the module at call time
+        loop = median_time(lambda: fit(demo, seg), repeat=7)
+    finally:
+        rot.unwrap_rotvec = compiled
+    print(f"pose fit: {steps} samples, position + orientation chart, 50 weights per dim")
+    return [print_row("pose fit (compiled unwrap)", ours, loop, "same fit, Python unwrap loop")]
+
+
 def run(goals: int = 256, steps: int = 1000, anchor_goals: int | None = None) -> list[dict]:
     t, y = trajectory(steps)
     rng = np.random.default_rng(0)
@@ -68,6 +105,7 @@ def run(goals: int = 256, steps: int = 1000, anchor_goals: int | None = None) ->
     a_s = median_time(anchor, repeat=3, warmup=0) * goals / n_anchor
     one = median_time(lambda: (mp.configure(start_y=y[0], goal_y=g[0]), mp.open_loop(step_function=step_fn)), repeat=5)
     rows.append(print_row("fit (1 trajectory)", fit_s, mp_fit, "movement_primitives"))
+    rows.extend(pose_fit(steps))
     rows.append(print_row(f"rollout of {goals} goals ({step_fn})", roll_s, a_s, "movement_primitives loop"))
     print(f"  (movement_primitives: {one * 1e3:.1f} ms per {steps}-step rollout"
           + ("" if n_anchor == goals else f"; looped over {n_anchor} goals and scaled to {goals}") + ")")

@@ -77,15 +77,37 @@ def unwrap_rotvec(r: np.ndarray) -> np.ndarray:
     (T, 3) array, rad
     """
     r = np.array(r, dtype=np.float64, copy=True)
-    for k in range(1, len(r)):  # sequential by nature; T is small and this runs once per fit
-        n = np.linalg.norm(r[k])
+    if r.ndim != 2 or r.shape[1] != 3:
+        raise ValueError(f"unwrap_rotvec: expected a (T, 3) array, got shape {r.shape}")
+    _unwrap_kernel(r)
+    return r
+
+
+@nb.njit(cache=True)
+def _unwrap_kernel(r):
+    # Sequential by nature (each step picks the representative nearest the unwrapped previous
+    # one); compiled, it is negligible next to the fit. Candidates r + j 2 pi r/|r|, j = -2..2.
+    # Norms as sqrt(dot(v, v)), which is how numpy evaluates np.linalg.norm of a vector (the
+    # same BLAS dot), so the result is bit-identical to the former Python loop.
+    v = np.empty(3)
+    dv = np.empty(3)
+    c = np.empty(3)
+    for k in range(1, r.shape[0]):
+        v[:] = r[k]
+        n = np.sqrt(np.dot(v, v))
         if n < 1e-12:
             continue
-        axis = r[k] / n
-        cands = [r[k] + j * 2.0 * np.pi * axis for j in (-2, -1, 0, 1, 2)]
-        dists = [np.linalg.norm(c - r[k - 1]) for c in cands]
-        r[k] = cands[int(np.argmin(dists))]
-    return r
+        best = np.inf
+        for j in range(-2, 3):
+            f = j * 2.0 * np.pi
+            for i in range(3):
+                dv[i] = (v[i] + f * (v[i] / n)) - r[k - 1, i]
+            dist = np.sqrt(np.dot(dv, dv))
+            if dist < best:  # the first minimum wins, as argmin
+                best = dist
+                for i in range(3):
+                    c[i] = v[i] + f * (v[i] / n)
+        r[k] = c
 
 
 def quat_log_chart(q0_xyzw: np.ndarray, quats_xyzw: np.ndarray, unwrap: bool = True) -> np.ndarray:

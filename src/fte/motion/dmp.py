@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: Forcing-term retargeting modes, see :func:`forcing_transform`.
-SCALINGS = ("similarity", "paper", "none")
+SCALINGS = ("similarity", "stretch", "paper", "none")
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +119,20 @@ class DMP:
     @property
     def n_dims(self) -> int:
         return int(self.y0.shape[0])
+
+    def take_dims(self, dims) -> "DMP":
+        """The DMP of dimensions ``dims`` (slice or index array) of a DMP fitted jointly.
+
+        Dimensions are fitted independently (they share the phase, the basis and the dynamics),
+        so one fit of stacked signals split afterwards is the fits of each.
+        """
+        return DMP(
+            t=self.t, y0=self.y0[dims].copy(), g=self.g[dims].copy(), v0=self.v0[dims].copy(),
+            weights=np.ascontiguousarray(self.weights[:, dims]), centers=self.centers, widths=self.widths,
+            alpha_z=self.alpha_z, beta_z=self.beta_z, alpha_s=self.alpha_s, hom=self.hom,
+            forced=np.ascontiguousarray(self.forced[:, :, dims]), forcing=np.ascontiguousarray(self.forcing[:, dims]),
+            phi=self.phi, g0=self.g0, g1=self.g1, blend_forcing=self.blend_forcing, blend=self.blend,
+        )
 
     def reproduce(self) -> np.ndarray:
         """Roll out with the expert's own start, velocity and goal: ``(T, D)``."""
@@ -307,6 +321,7 @@ def fit_dmp(
     ridge: float = 1e-10,
     method: str = "trajectory",
     v0: np.ndarray | None = None,
+    v_end: np.ndarray | None = None,
 ) -> DMP:
     """Fit one DMP to a trajectory segment.
 
@@ -329,6 +344,13 @@ def fit_dmp(
         forcing target ``tau^2 ydd - alpha_z(beta_z(g - y) - tau yd)`` from numerical derivatives.
     v0 : (D,) array, optional
         Initial velocity ``dy/dt`` at the start (default: from the data).
+    v_end : (D,) array, optional
+        Velocity ``dy/dt`` the reproduction must end with; with it the fit is constrained to end
+        exactly in the state ``(g, tau v_end)`` (equality constraints on the ridge fit).
+        Chained segments pass the velocity the next segment was fitted to start with, so the
+        velocity handed over at the joint is the one the next DMP expects; without it a short
+        segment (a handful of samples, more weights than samples) ends with whatever velocity
+        the minimum-norm weights give, and the next segment's reproduction is off by as much.
 
     Returns
     -------
@@ -352,12 +374,15 @@ def fit_dmp(
     if not tau > 0:
         raise FteError("fit_dmp: segment has zero duration")
     y0, g = y[0].copy(), y[-1].copy()
-    yd = _velocity(t, y)
+    yd = _velocity(t, y) if (v0 is None or method == "forcing") else None
     v0 = tau * (yd[0] if v0 is None else np.asarray(v0, dtype=np.float64))
     c, h = _basis_params(n_basis, alpha_s)
     phi_feat = basis_matrix(phase(t, tau, alpha_s), c, h)
     phi, g0, g1 = discretize(t, tau, alpha_z, beta_z)
-    resp, hom = _propagate(phi, g0, g1, np.ascontiguousarray(phi_feat))
+    c_blend = _blend_forcing(t, tau, alpha_z, beta_z)
+    # One pass for the basis functions' responses and the ramp forcing's (the last column).
+    resp_all, hom = _propagate(phi, g0, g1, np.concatenate([phi_feat, c_blend[:, None]], axis=1))
+    resp = resp_all[:, :, :n_basis]
     if method == "trajectory":
         free = hom[:, 0, 0, None] * (y0 - g)[None] + hom[:, 0, 1, None] * v0[None]
         target = (y - g) - free
@@ -368,15 +393,30 @@ def fit_dmp(
         a = phi_feat
     ata = a.T @ a
     lam = ridge * max(np.trace(ata) / n_basis, 1e-300)
-    w = np.linalg.solve(ata + lam * np.eye(n_basis), a.T @ target)
-    forced = (resp.reshape(-1, n_basis) @ w).reshape(len(t), 2, -1)
-    c_blend = _blend_forcing(t, tau, alpha_z, beta_z)
-    resp_b, _ = _propagate(phi, g0, g1, np.ascontiguousarray(c_blend[:, None]))
+    if v_end is None:
+        w = np.linalg.solve(ata + lam * np.eye(n_basis), a.T @ target)
+    else:
+        # Ridge least squares with the end state as an equality constraint (KKT system): the
+        # reproduction ends exactly at the goal, y(tau) = g, with v(tau) = tau * v_end, where
+        # x(tau) = hom[-1] (y0 - g, v0) + resp[-1] w.
+        ve = tau * np.broadcast_to(np.asarray(v_end, dtype=np.float64), y0.shape)
+        cm = resp[-1]  # (2, B): end position and phase velocity per weight
+        free_end = hom[-1] @ np.stack([y0 - g, v0])  # (2, D)
+        d_c = np.stack([np.zeros_like(g), ve]) - free_end
+        # Scale the constraint rows like the normal equations so the KKT matrix is balanced.
+        cs = np.sqrt(max(np.trace(ata) / n_basis, 1e-300)) / np.maximum(np.linalg.norm(cm, axis=1), 1e-300)
+        kkt = np.zeros((n_basis + 2, n_basis + 2))
+        kkt[:n_basis, :n_basis] = ata + lam * np.eye(n_basis)
+        kkt[:n_basis, n_basis:] = (cs[:, None] * cm).T
+        kkt[n_basis:, :n_basis] = cs[:, None] * cm
+        rhs = np.concatenate([a.T @ target, cs[:, None] * d_c], axis=0)
+        w = np.linalg.solve(kkt, rhs)[:n_basis]
+    forced = np.einsum("tib,bd->tid", resp, w)
     return DMP(
         t=t, y0=y0, g=g, v0=v0, weights=w, centers=c, widths=h,
         alpha_z=float(alpha_z), beta_z=beta_z, alpha_s=float(alpha_s),
         hom=hom, forced=forced, forcing=phi_feat @ w, phi=phi, g0=g0, g1=g1,
-        blend_forcing=c_blend, blend=np.ascontiguousarray(resp_b[:, :, 0]),
+        blend_forcing=c_blend, blend=np.ascontiguousarray(resp_all[:, :, n_basis]),
     )
 
 
@@ -410,10 +450,21 @@ def forcing_transform(
         ``"paper"``: ``S = diag((g' - y0') / (g - y0))`` per axis, as in the paper and in
         Ijspeert et al.; it blows up where ``g ~ y0`` on an axis and mirrors the shape where the
         sign flips (denominators are only kept away from exact zero by ``eps``).
+        ``"stretch"`` (any D; the default for the orientation chart): only the chord is mapped,
+        ``S = P + c (d u^T) / |u|^2`` with ``P = R_prior``, ``d = (g' - y0') - P u`` and the smooth
+        weight ``c = |u|^2 / (|u|^2 + |d|^2 + min_dist^2)``; the part ``(1 - c) d`` that is left is
+        spread by the minimum-jerk ramp (``rollout``'s ``delta``). The expert's progress along its
+        chord is stretched onto the new chord, motion across the chord (a wobble) is neither
+        turned nor scaled, and since ``c |d| / |u| <= 1/2`` no step of the retargeted path moves
+        more than the expert's step plus half its along-chord part plus the ramp's share of
+        ``d``. A goal change that is large against the chord, or a chord under ``min_dist``,
+        goes to the ramp; one that is small against a long chord follows the expert's timing;
+        the transition is smooth. ``d = 0`` gives ``S = P``.
         ``"none"``: ``S = I``.
     rot_prior : (N, D, D) array, optional
     min_dist : float
-        Chord length under which the similarity falls back to ``R_prior`` (units of y).
+        Chord length under which the similarity falls back to ``R_prior``; for ``"stretch"`` the
+        chord scale of its smooth transition (units of y).
     max_scale : float
         Bound on the similarity's scale factor.
 
@@ -431,8 +482,17 @@ def forcing_transform(
     if mode == "none":
         return np.broadcast_to(np.eye(d), (n, d, d)).copy()
     if mode == "paper":
+        # (g' - y0') / (g - y0) written as 1 + (change of the chord) / (g - y0): the same ratio,
+        # but exactly 1 where the chord did not change, also on an axis (or a closed loop)
+        # whose g - y0 is at rounding level; a real change there still blows up as the paper's.
         den = np.where(np.abs(u) < eps, np.where(u < 0, -eps, eps), u)
-        return np.einsum("nd,de->nde", un / den[None], np.eye(d))
+        return np.einsum("nd,de->nde", 1.0 + (un - u[None]) / den[None], np.eye(d))
+    if mode == "stretch":
+        prior = np.broadcast_to(np.eye(d), (n, d, d)) if rot_prior is None else np.asarray(rot_prior, dtype=np.float64)
+        dl = un - np.einsum("nij,j->ni", prior, u)
+        den = float(u @ u) + np.einsum("ni,ni->n", dl, dl) + min_dist**2
+        inv = np.where(den > 0, 1.0 / np.where(den > 0, den, 1.0), 0.0)
+        return prior + (dl * inv[:, None])[:, :, None] * u[None, None, :]
     if mode != "similarity":
         raise FteError(f"forcing_transform: unknown scaling mode {mode!r}; expected one of {SCALINGS}")
     if d != 3:

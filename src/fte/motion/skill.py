@@ -38,12 +38,15 @@ class DMPOptions:
         Relative ridge regulariser of the weight fit.
     fit_method : {"trajectory", "forcing"}
         See :func:`fte.motion.dmp.fit_dmp`.
-    scaling : {"similarity", "paper", "none"}
-        Forcing retargeting, see :func:`fte.motion.dmp.forcing_transform`.
+    scaling : {"similarity", "stretch", "paper", "none"}
+        Forcing retargeting, see :func:`fte.motion.dmp.forcing_transform`. With "similarity"
+        the orientation chart uses "stretch" (its chord only; a similarity would turn and
+        scale the expert's orientation wobble where the chord is short).
     min_chord_m : float
         Position chord under which the similarity keeps the shape unscaled, m.
     min_chord_rad : float
-        The same for the orientation chart, rad.
+        Chord scale of the orientation map's smooth transition from keeping the expert's chart
+        (the goal change spread along a ramp) to stretching its chord, rad.
     max_scale : float
         Bound on the similarity's scale factor.
     spread_residual : bool
@@ -257,14 +260,22 @@ class SkillModel:
         pos_parts, quat_parts, grip_parts, t_parts = [], [], [], []
         t_offset = np.zeros(n)
         pose_arr = None
+        # The start each segment is meant to have: the start pose, then the previous goal. The
+        # forcing maps are computed from these intended chords, so the expert's own goals give
+        # the identity map exactly (the actual start differs from the intended one by the
+        # previous segment's fit error, which the paper's per-axis ratio would amplify without
+        # bound on a segment that returns to where it started).
+        y_int, q_int = y, q
         for j, m in enumerate(self.models):
             gp = goals.pos[:, j]
             prior = None if goals.rot_prior is None else goals.rot_prior[:, j]
             y_ref = y
+            y_map = y_int
             if goals.start_ref is not None:
                 sr = goals.start_ref[:, j]
                 y_ref = np.where(np.isnan(sr), y, sr)
-            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_ref, gp, o.scaling, rot_prior=prior,
+                y_map = np.where(np.isnan(sr), y_int, sr)
+            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_map, gp, o.scaling, rot_prior=prior,
                                       min_dist=o.min_chord_m, max_scale=o.max_scale)
             # What the forcing map leaves of the goal change is spread over the segment.
             d_pos = gp - y_ref - np.einsum("nij,j->ni", s_pos, m.pos.g - m.pos.y0) if o.spread_residual else None
@@ -281,6 +292,7 @@ class SkillModel:
             origin = q
             r0 = np.zeros((n, 3))
             w0 = w_body * m.tau
+            use = np.zeros(n, dtype=bool)
             if goals.ori_ref is not None:
                 oref = goals.ori_ref[:, j]
                 use = ~np.isnan(oref[:, 0])
@@ -293,7 +305,11 @@ class SkillModel:
                     w0[use] = np.linalg.solve(right_jacobian_so3(r0[use]), (w_body[use] * m.tau)[..., None])[..., 0]
             rg = quat_log_chart_batch(origin, goals.quat_xyzw[:, j])
             rg = _nearest_representative(rg, m.rot.g)
-            s_rot = forcing_transform(m.rot.y0, m.rot.g, np.zeros((n, 3)), rg, o.scaling,
+            # Chord for the forcing map: from the intended start (or the expert's, see ori_ref).
+            q_map = q_int.copy()
+            q_map[use] = origin[use]
+            rg_map = _intended_chord(m, q_map, goals.quat_xyzw[:, j])
+            s_rot = forcing_transform(m.rot.y0, m.rot.g, np.zeros((n, 3)), rg_map, _ori_scaling(o.scaling),
                                       min_dist=o.min_chord_rad, max_scale=o.max_scale)
             d_rot = rg - np.einsum("nij,j->ni", s_rot, m.rot.g) if o.spread_residual else None
             rr, vr = rollout(m.rot, r0, rg, w0, s_rot, d_rot)
@@ -306,6 +322,7 @@ class SkillModel:
             t_offset = t_offset + scale * m.tau
             # Hand over the end state: dy/dt and body angular velocity are continuous.
             y, q = yp[:, -1].copy(), qq[:, -1].copy()
+            y_int, q_int = gp, goals.quat_xyzw[:, j]
             if j + 1 < self.n_segments:
                 nxt = self.models[j + 1]
                 v = vp[:, -1] * (nxt.tau / m.tau)
@@ -351,6 +368,28 @@ def quat_log_chart_batch(q0_xyzw: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
     return (Rotation.from_quat(q0_xyzw).inv() * Rotation.from_quat(q_xyzw)).as_rotvec()
 
 
+def _ori_scaling(scaling: str) -> str:
+    # The similarity of the position chord would turn the expert's orientation wobble about
+    # another axis and scale it by up to max_scale where the orientation chord is short: the
+    # orientation chart maps only its chord ("stretch", see forcing_transform).
+    return "stretch" if scaling == "similarity" else scaling
+
+
+def _intended_chord(m: SegmentModel, q_start: np.ndarray, q_goal: np.ndarray) -> np.ndarray:
+    """Chart goal ``log(q_start^-1 q_goal)`` (N, 3), composed through the expert's chart goal.
+
+    Evaluated as ``log(q_start^-1 q0 exp(g) qg^-1 q_goal)`` with the expert's segment start
+    ``q0``, goal ``qg`` and chart goal ``g = m.rot.g``: for the expert's own start and goal the
+    outer factors are exact identities, so the result is ``g`` to relative rounding even where
+    ``g`` itself is at rounding level (a turn that comes back), and it is the representative
+    nearest to ``g``.
+    """
+    q0 = Rotation.from_quat(m.q0_xyzw)
+    qg = Rotation.from_quat(m.qg_xyzw)
+    rel = (Rotation.from_quat(q_start).inv() * q0) * Rotation.from_rotvec(m.rot.g) * (qg.inv() * Rotation.from_quat(q_goal))
+    return _nearest_representative(rel.as_rotvec(), m.rot.g)
+
+
 def _nearest_representative(r: np.ndarray, ref: np.ndarray) -> np.ndarray:
     # r and r + 2*pi*j*r/|r| are the same rotation; keep the one closest to the expert's chart goal.
     nr = np.linalg.norm(r, axis=1, keepdims=True)
@@ -384,7 +423,11 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
         if a.stop != b.start:
             raise FteError(f"{demo.source}: segments {a.index} and {b.index} do not share a boundary sample")
     models = []
-    for s in segs:
+    vel = _segment_velocity(demo.t, demo.pos)
+    # Body rates at every boundary (one batched evaluation): segment k starts at row k.
+    bidx = np.array([segs[0].start] + [s.stop for s in segs])
+    rates = _body_rates(demo.t, demo.quat_xyzw, bidx)
+    for k, s in enumerate(segs):
         if s.n < 3:
             raise FteError(f"{demo.source}: segment {s.index} has {s.n} samples; at least 3 are needed")
         sl = slice(s.start, s.stop + 1)
@@ -394,22 +437,33 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
         r = quat_log_chart(q[0], q)
         kw = dict(n_basis=o.n_basis, alpha_z=o.alpha_z, beta_z=o.beta_z, alpha_s=o.alpha_s,
                   ridge=o.ridge, method=o.fit_method)
-        # Start velocities from the whole demo's central differences, so the velocity handed over
-        # at a boundary and the one the next segment was fitted with agree.
-        vp = _segment_velocity(demo.t, demo.pos)[s.start]
-        w = _body_rates(demo.t, demo.quat_xyzw, s.start)
+        # Start and end velocities from the whole demo's differences, and every segment fitted to
+        # end exactly at its goal with the velocity the next one starts with (fit_dmp's v_end), so
+        # the state handed over at a boundary is the one the next segment was fitted with: short
+        # coarse segments otherwise end with a different velocity and the error carries on.
+        vp = vel[s.start]
+        w = rates[k]
+        vp_end = vel[s.stop]
+        # Body rate at the joint -> chart rate at the segment's chart goal: r_dot = J_r(r)^-1 omega.
+        w_end = np.linalg.solve(right_jacobian_so3(r[-1]), rates[k + 1])
+        # Position and chart share the segment's phase and dynamics: one fit of the six signals.
+        both = fit_dmp(t, np.concatenate([p, r], axis=1), v0=np.concatenate([vp, w]),
+                       v_end=np.concatenate([vp_end, w_end]), **kw)
         models.append(
-            SegmentModel(segment=s, t=t, pos=fit_dmp(t, p, v0=vp, **kw), rot=fit_dmp(t, r, v0=w, **kw),
+            SegmentModel(segment=s, t=t, pos=both.take_dims(slice(0, 3)), rot=both.take_dims(slice(3, 6)),
                          q0_xyzw=q[0].copy(), qg_xyzw=q[-1].copy(), gripper=demo.gripper[sl].copy())
         )
     return SkillModel(demo, segs, models, o)
 
 
-def _body_rates(t: np.ndarray, quat_xyzw: np.ndarray, i: int) -> np.ndarray:
-    # Body angular velocity at sample i from the neighbouring samples (central where possible).
-    a, b = max(i - 1, 0), min(i + 1, len(t) - 1)
-    rel = Rotation.from_quat(quat_xyzw[a]).inv() * Rotation.from_quat(quat_xyzw[b])
-    omega_mid = rel.as_rotvec() / (t[b] - t[a])
-    # Express it in the frame of sample i (the chart origin of the segment starting there).
-    r_ai = (Rotation.from_quat(quat_xyzw[i]).inv() * Rotation.from_quat(quat_xyzw[a])).as_matrix()
-    return r_ai @ omega_mid
+def _body_rates(t: np.ndarray, quat_xyzw: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Body angular velocity (K, 3) at samples ``i`` (K,), from the neighbouring samples.
+
+    Central where possible, expressed in the frame of sample ``i`` (the chart origin of the
+    segment starting there).
+    """
+    i = np.asarray(i)
+    a, b = np.maximum(i - 1, 0), np.minimum(i + 1, len(t) - 1)
+    ra, rb, ri = Rotation.from_quat(quat_xyzw[a]), Rotation.from_quat(quat_xyzw[b]), Rotation.from_quat(quat_xyzw[i])
+    omega_mid = (ra.inv() * rb).as_rotvec() / (t[b] - t[a])[:, None]
+    return np.einsum("kij,kj->ki", (ri.inv() * ra).as_matrix(), omega_mid)
