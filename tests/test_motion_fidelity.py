@@ -285,10 +285,23 @@ def _unwrap_loop(r):
 def test_unwrap_rotvec_is_bit_identical_to_the_loop():
     rng = np.random.default_rng(0)
     for i in range(20):
-        # Random walks that cross |r| = pi many times, with exact zeros and near-pi samples.
+        # Random walks that cross |r| = pi many times.
         r = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.4, (300, 3)), axis=0)).as_rotvec()
-        r[rng.integers(0, 300, 5)] = 0.0
         want = _unwrap_loop(r)
         np.testing.assert_array_equal(unwrap_rotvec(r), want)
         assert np.abs(want - r).max() > 1.0  # it did unwrap
-    np.testing.assert_array_equal(unwrap_rotvec(np.zeros((1, 3))), np.zeros((1, 3)))
+    # Identity samples before any whole turn stay at zero, as in the loop.
+    r = np.zeros((5, 3))
+    r[2] = [0.1, 0.0, 0.0]
+    np.testing.assert_array_equal(unwrap_rotvec(r), _unwrap_loop(r))
+
+
+def test_unwrap_rotvec_continues_through_a_whole_turn():
+    # A yaw that turns by 2 pi and rests there: the identity at the end is 2 pi along z, not 0
+    # (the former loop jumped back to 0, and the chart's goal with it).
+    yaw = np.concatenate([np.linspace(0, 2 * np.pi, 50), np.full(5, 2 * np.pi)])
+    r = Rotation.from_euler("z", yaw[:, None]).as_rotvec()
+    r[-5:] = 0.0  # what scipy returns for the identity
+    out = unwrap_rotvec(r)
+    np.testing.assert_allclose(out[:, 2], yaw, atol=1e-9)
+    assert _unwrap_loop(r)[-1, 2] == 0.0

@@ -66,7 +66,8 @@ def unwrap_rotvec(r: np.ndarray) -> np.ndarray:
     """Make a rotation-vector sequence continuous across the |r| = pi wrap.
 
     A rotation vector r and r - 2*pi*r/|r| describe the same rotation; for each step the
-    representative closest to the previous one is kept.
+    representative closest to the previous one is kept (for an identity sample, the multiple
+    of 2 pi along the previous sample's axis closest to it).
 
     Parameters
     ----------
@@ -96,6 +97,15 @@ def _unwrap_kernel(r):
         v[:] = r[k]
         n = np.sqrt(np.dot(v, v))
         if n < 1e-12:
+            # The identity has no axis of its own: after a whole turn it is 2 pi j along the
+            # previous sample's axis (the former loop left it at 0, a jump of 2 pi j).
+            for i in range(3):
+                dv[i] = r[k - 1, i]
+            pn = np.sqrt(np.dot(dv, dv))
+            j = np.floor(pn / (2.0 * np.pi) + 0.5)
+            if j > 0.0:
+                for i in range(3):
+                    r[k, i] = v[i] + j * 2.0 * np.pi * (dv[i] / pn)
             continue
         best = np.inf
         for j in range(-2, 3):

@@ -411,7 +411,7 @@ def fit_dmp(
         kkt[n_basis:, :n_basis] = cs[:, None] * cm
         rhs = np.concatenate([a.T @ target, cs[:, None] * d_c], axis=0)
         w = np.linalg.solve(kkt, rhs)[:n_basis]
-    forced = np.einsum("tib,bd->tid", resp, w)
+    forced = (np.ascontiguousarray(resp).reshape(-1, n_basis) @ w).reshape(len(t), 2, -1)
     return DMP(
         t=t, y0=y0, g=g, v0=v0, weights=w, centers=c, widths=h,
         alpha_z=float(alpha_z), beta_z=beta_z, alpha_s=float(alpha_s),

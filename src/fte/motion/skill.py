@@ -53,6 +53,15 @@ class DMPOptions:
         The part of a goal change the forcing map does not explain (all of it for a segment whose
         start and goal coincide, the clamped part of a large scale change) is spread over the
         segment along a minimum-jerk ramp, instead of being taken up by the DMP's spring early.
+    start_offset_pos, start_offset_ori : {"decay", "ramp", "map"}
+        A segment whose goal frame did not move but whose start did (a start-only perturbation,
+        a retreat to a fixed home; ``Goals.start_ref`` / ``ori_ref``): ``"decay"`` keeps the
+        expert's forcing from the expert's start and lets the start offset decay through the
+        DMP's dynamics back onto the expert's path (within about a fifth of the segment);
+        ``"ramp"`` keeps the expert's forcing too but spreads the offset's return over the
+        whole segment along the minimum-jerk ramp (as ``spread_residual``); ``"map"`` retargets
+        the forcing from the actual start as for any goal change. Chosen per quantity from
+        ``benchmarks/bench_lasa.py`` (human repetitions of a shape from other starts).
     """
 
     n_basis: int = 50
@@ -66,6 +75,8 @@ class DMPOptions:
     min_chord_rad: float = 0.05
     max_scale: float = 3.0
     spread_residual: bool = True
+    start_offset_pos: str = "map"
+    start_offset_ori: str = "decay"
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,10 +282,11 @@ class SkillModel:
             prior = None if goals.rot_prior is None else goals.rot_prior[:, j]
             y_ref = y
             y_map = y_int
-            if goals.start_ref is not None:
+            if goals.start_ref is not None and o.start_offset_pos != "map":
                 sr = goals.start_ref[:, j]
-                y_ref = np.where(np.isnan(sr), y, sr)
                 y_map = np.where(np.isnan(sr), y_int, sr)
+                if o.start_offset_pos == "decay":
+                    y_ref = np.where(np.isnan(sr), y, sr)
             s_pos = forcing_transform(m.pos.y0, m.pos.g, y_map, gp, o.scaling, rot_prior=prior,
                                       min_dist=o.min_chord_m, max_scale=o.max_scale)
             # What the forcing map leaves of the goal change is spread over the segment.
@@ -293,9 +305,13 @@ class SkillModel:
             r0 = np.zeros((n, 3))
             w0 = w_body * m.tau
             use = np.zeros(n, dtype=bool)
-            if goals.ori_ref is not None:
+            q_map = q_int.copy()
+            if goals.ori_ref is not None and o.start_offset_ori != "map":
                 oref = goals.ori_ref[:, j]
                 use = ~np.isnan(oref[:, 0])
+                q_map[use] = oref[use]
+                if o.start_offset_ori == "ramp":
+                    use[:] = False
                 if use.any():
                     origin = q.copy()
                     origin[use] = oref[use]
@@ -306,8 +322,6 @@ class SkillModel:
             rg = quat_log_chart_batch(origin, goals.quat_xyzw[:, j])
             rg = _nearest_representative(rg, m.rot.g)
             # Chord for the forcing map: from the intended start (or the expert's, see ori_ref).
-            q_map = q_int.copy()
-            q_map[use] = origin[use]
             rg_map = _intended_chord(m, q_map, goals.quat_xyzw[:, j])
             s_rot = forcing_transform(m.rot.y0, m.rot.g, np.zeros((n, 3)), rg_map, _ori_scaling(o.scaling),
                                       min_dist=o.min_chord_rad, max_scale=o.max_scale)
@@ -393,7 +407,10 @@ def _intended_chord(m: SegmentModel, q_start: np.ndarray, q_goal: np.ndarray) ->
 def _nearest_representative(r: np.ndarray, ref: np.ndarray) -> np.ndarray:
     # r and r + 2*pi*j*r/|r| are the same rotation; keep the one closest to the expert's chart goal.
     nr = np.linalg.norm(r, axis=1, keepdims=True)
-    axis = np.where(nr > 1e-12, r / np.maximum(nr, 1e-12), 0.0)
+    # The identity has no axis of its own: its representatives are 2 pi j along the reference's.
+    nref = float(np.linalg.norm(ref))
+    ref_axis = ref / nref if nref > 1e-12 else np.zeros(3)
+    axis = np.where(nr > 1e-12, r / np.maximum(nr, 1e-12), ref_axis[None])
     cands = np.stack([r + j * 2 * np.pi * axis for j in (-1, 0, 1)], axis=1)
     best = np.argmin(np.linalg.norm(cands - ref[None, None], axis=2), axis=1)
     return cands[np.arange(len(r)), best]
@@ -416,6 +433,9 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
     from .segment import segment as _segment
 
     o = options or DMPOptions()
+    for name in ("start_offset_pos", "start_offset_ori"):
+        if getattr(o, name) not in ("decay", "ramp", "map"):
+            raise FteError(f"DMPOptions.{name} must be 'decay', 'ramp' or 'map', got {getattr(o, name)!r}")
     segs = _segment(demo) if segments is None else list(segments)
     if not segs:
         raise FteError(f"{demo.source}: no segments")
@@ -445,7 +465,10 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
         w = rates[k]
         vp_end = vel[s.stop]
         # Body rate at the joint -> chart rate at the segment's chart goal: r_dot = J_r(r)^-1 omega.
-        w_end = np.linalg.solve(right_jacobian_so3(r[-1]), rates[k + 1])
+        # (Damped least squares: J_r is singular on whole turns |r| = 2 pi j, where only the rate
+        # about the chart's axis has a chart rate.)
+        jr = right_jacobian_so3(r[-1])
+        w_end = np.linalg.solve(jr.T @ jr + 1e-12 * np.eye(3), jr.T @ rates[k + 1])
         # Position and chart share the segment's phase and dynamics: one fit of the six signals.
         both = fit_dmp(t, np.concatenate([p, r], axis=1), v0=np.concatenate([vp, w]),
                        v_end=np.concatenate([vp_end, w_end]), **kw)
