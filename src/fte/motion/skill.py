@@ -46,18 +46,30 @@ class DMPOptions:
         Relative ridge regulariser of the weight fit.
     fit_method : {"trajectory", "forcing"}
         See :func:`fte.motion.dmp.fit_dmp`.
-    scaling : {"similarity", "paper", "none"}
-        Forcing retargeting, see :func:`fte.motion.dmp.forcing_transform`.
+    scaling : {"similarity", "stretch", "paper", "none"}
+        Forcing retargeting, see :func:`fte.motion.dmp.forcing_transform`. With "similarity"
+        the orientation chart uses "stretch" (its chord only; a similarity would turn and
+        scale the expert's orientation wobble where the chord is short).
     min_chord_m : float
         Position chord under which the similarity keeps the shape unscaled, m.
     min_chord_rad : float
-        The same for the orientation chart, rad.
+        Chord scale of the orientation map's smooth transition from keeping the expert's chart
+        (the goal change spread along a ramp) to stretching its chord, rad.
     max_scale : float
         Bound on the similarity's scale factor.
     spread_residual : bool
         The part of a goal change the forcing map does not explain (all of it for a segment whose
         start and goal coincide, the clamped part of a large scale change) is spread over the
         segment along a minimum-jerk ramp, instead of being taken up by the DMP's spring early.
+    start_offset_pos, start_offset_ori : {"decay", "ramp", "map"}
+        A segment whose goal frame did not move but whose start did (a start-only perturbation,
+        a retreat to a fixed home; ``Goals.start_ref`` / ``ori_ref``): ``"decay"`` keeps the
+        expert's forcing from the expert's start and lets the start offset decay through the
+        DMP's dynamics back onto the expert's path (within about a fifth of the segment);
+        ``"ramp"`` keeps the expert's forcing too but spreads the offset's return over the
+        whole segment along the minimum-jerk ramp (as ``spread_residual``); ``"map"`` retargets
+        the forcing from the actual start as for any goal change. Chosen per quantity from
+        ``benchmarks/bench_lasa.py`` (human repetitions of a shape from other starts).
     """
 
     n_basis: Annotated[int, Field(ge=1, le=1000)] = 50
@@ -66,11 +78,13 @@ class DMPOptions:
     alpha_s: Annotated[float, Field(gt=0)] = float(np.log(100.0))
     ridge: Annotated[float, Field(ge=0)] = 1e-10
     fit_method: Literal["trajectory", "forcing"] = "trajectory"
-    scaling: Literal["similarity", "paper", "none"] = "similarity"
+    scaling: Literal["similarity", "stretch", "paper", "none"] = "similarity"
     min_chord_m: Annotated[float, Field(ge=0)] = 0.01
     min_chord_rad: Annotated[float, Field(ge=0)] = 0.05
     max_scale: Annotated[float, Field(ge=1.0)] = 3.0
     spread_residual: bool = True
+    start_offset_pos: Literal["decay", "ramp", "map"] = "map"
+    start_offset_ori: Literal["decay", "ramp", "map"] = "decay"
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,14 +279,23 @@ class SkillModel:
         pos_parts, quat_parts, grip_parts, t_parts = [], [], [], []
         t_offset = np.zeros(n)
         pose_arr = None
+        # The start each segment is meant to have: the start pose, then the previous goal. The
+        # forcing maps are computed from these intended chords, so the expert's own goals give
+        # the identity map exactly (the actual start differs from the intended one by the
+        # previous segment's fit error, which the paper's per-axis ratio would amplify without
+        # bound on a segment that returns to where it started).
+        y_int, q_int = y, q
         for j, m in enumerate(self.models):
             gp = goals.pos[:, j]
             prior = None if goals.rot_prior is None else goals.rot_prior[:, j]
             y_ref = y
-            if goals.start_ref is not None:
+            y_map = y_int
+            if goals.start_ref is not None and o.start_offset_pos != "map":
                 sr = goals.start_ref[:, j]
-                y_ref = np.where(np.isnan(sr), y, sr)
-            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_ref, gp, o.scaling, rot_prior=prior,
+                y_map = np.where(np.isnan(sr), y_int, sr)
+                if o.start_offset_pos == "decay":
+                    y_ref = np.where(np.isnan(sr), y, sr)
+            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_map, gp, o.scaling, rot_prior=prior,
                                       min_dist=o.min_chord_m, max_scale=o.max_scale)
             # What the forcing map leaves of the goal change is spread over the segment.
             d_pos = gp - y_ref - np.einsum("nij,j->ni", s_pos, m.pos.g - m.pos.y0) if o.spread_residual else None
@@ -289,9 +312,14 @@ class SkillModel:
             origin = q
             r0 = np.zeros((n, 3))
             w0 = w_body * m.tau
-            if goals.ori_ref is not None:
+            use = np.zeros(n, dtype=bool)
+            q_map = q_int.copy()
+            if goals.ori_ref is not None and o.start_offset_ori != "map":
                 oref = goals.ori_ref[:, j]
                 use = ~np.isnan(oref[:, 0])
+                q_map[use] = oref[use]
+                if o.start_offset_ori == "ramp":
+                    use[:] = False
                 if use.any():
                     origin = q.copy()
                     origin[use] = oref[use]
@@ -301,7 +329,9 @@ class SkillModel:
                     w0[use] = np.linalg.solve(right_jacobian_so3(r0[use]), (w_body[use] * m.tau)[..., None])[..., 0]
             rg = quat_log_chart_batch(origin, goals.quat_xyzw[:, j])
             rg = _nearest_representative(rg, m.rot.g)
-            s_rot = forcing_transform(m.rot.y0, m.rot.g, np.zeros((n, 3)), rg, o.scaling,
+            # Chord for the forcing map: from the intended start (or the expert's, see ori_ref).
+            rg_map = _intended_chord(m, q_map, goals.quat_xyzw[:, j])
+            s_rot = forcing_transform(m.rot.y0, m.rot.g, np.zeros((n, 3)), rg_map, _ori_scaling(o.scaling),
                                       min_dist=o.min_chord_rad, max_scale=o.max_scale)
             d_rot = rg - np.einsum("nij,j->ni", s_rot, m.rot.g) if o.spread_residual else None
             rr, vr = rollout(m.rot, r0, rg, w0, s_rot, d_rot)
@@ -314,6 +344,7 @@ class SkillModel:
             t_offset = t_offset + scale * m.tau
             # Hand over the end state: dy/dt and body angular velocity are continuous.
             y, q = yp[:, -1].copy(), qq[:, -1].copy()
+            y_int, q_int = gp, goals.quat_xyzw[:, j]
             if j + 1 < self.n_segments:
                 nxt = self.models[j + 1]
                 v = vp[:, -1] * (nxt.tau / m.tau)
@@ -359,10 +390,35 @@ def quat_log_chart_batch(q0_xyzw: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
     return (Rotation.from_quat(q0_xyzw).inv() * Rotation.from_quat(q_xyzw)).as_rotvec()
 
 
+def _ori_scaling(scaling: str) -> str:
+    # The similarity of the position chord would turn the expert's orientation wobble about
+    # another axis and scale it by up to max_scale where the orientation chord is short: the
+    # orientation chart maps only its chord ("stretch", see forcing_transform).
+    return "stretch" if scaling == "similarity" else scaling
+
+
+def _intended_chord(m: SegmentModel, q_start: np.ndarray, q_goal: np.ndarray) -> np.ndarray:
+    """Chart goal ``log(q_start^-1 q_goal)`` (N, 3), composed through the expert's chart goal.
+
+    Evaluated as ``log(q_start^-1 q0 exp(g) qg^-1 q_goal)`` with the expert's segment start
+    ``q0``, goal ``qg`` and chart goal ``g = m.rot.g``: for the expert's own start and goal the
+    outer factors are exact identities, so the result is ``g`` to relative rounding even where
+    ``g`` itself is at rounding level (a turn that comes back), and it is the representative
+    nearest to ``g``.
+    """
+    q0 = Rotation.from_quat(m.q0_xyzw)
+    qg = Rotation.from_quat(m.qg_xyzw)
+    rel = (Rotation.from_quat(q_start).inv() * q0) * Rotation.from_rotvec(m.rot.g) * (qg.inv() * Rotation.from_quat(q_goal))
+    return _nearest_representative(rel.as_rotvec(), m.rot.g)
+
+
 def _nearest_representative(r: np.ndarray, ref: np.ndarray) -> np.ndarray:
     # r and r + 2*pi*j*r/|r| are the same rotation; keep the one closest to the expert's chart goal.
     nr = np.linalg.norm(r, axis=1, keepdims=True)
-    axis = np.where(nr > 1e-12, r / np.maximum(nr, 1e-12), 0.0)
+    # The identity has no axis of its own: its representatives are 2 pi j along the reference's.
+    nref = float(np.linalg.norm(ref))
+    ref_axis = ref / nref if nref > 1e-12 else np.zeros(3)
+    axis = np.where(nr > 1e-12, r / np.maximum(nr, 1e-12), ref_axis[None])
     cands = np.stack([r + j * 2 * np.pi * axis for j in (-1, 0, 1)], axis=1)
     best = np.argmin(np.linalg.norm(cands - ref[None, None], axis=2), axis=1)
     return cands[np.arange(len(r)), best]
@@ -385,6 +441,9 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
     from .segment import segment as _segment
 
     o = options or DMPOptions()
+    for name in ("start_offset_pos", "start_offset_ori"):
+        if getattr(o, name) not in ("decay", "ramp", "map"):
+            raise FteError(f"DMPOptions.{name} must be 'decay', 'ramp' or 'map', got {getattr(o, name)!r}")
     segs = _segment(demo) if segments is None else list(segments)
     if not segs:
         raise FteError(f"{demo.source}: no segments")
@@ -392,7 +451,11 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
         if a.stop != b.start:
             raise FteError(f"{demo.source}: segments {a.index} and {b.index} do not share a boundary sample")
     models = []
-    for s in segs:
+    vel = _segment_velocity(demo.t, demo.pos)
+    # Body rates at every boundary (one batched evaluation): segment k starts at row k.
+    bidx = np.array([segs[0].start] + [s.stop for s in segs])
+    rates = _body_rates(demo.t, demo.quat_xyzw, bidx)
+    for k, s in enumerate(segs):
         if s.n < 3:
             raise FteError(f"{demo.source}: segment {s.index} has {s.n} samples; at least 3 are needed")
         sl = slice(s.start, s.stop + 1)
@@ -402,25 +465,39 @@ def fit(demo: Demo, segments: list[Segment] | None = None, options: DMPOptions |
         r = quat_log_chart(q[0], q)
         kw = dict(n_basis=o.n_basis, alpha_z=o.alpha_z, beta_z=o.beta_z, alpha_s=o.alpha_s,
                   ridge=o.ridge, method=o.fit_method)
-        # Start velocities from the whole demo's central differences, so the velocity handed over
-        # at a boundary and the one the next segment was fitted with agree.
-        vp = _segment_velocity(demo.t, demo.pos)[s.start]
-        w = _body_rates(demo.t, demo.quat_xyzw, s.start)
+        # Start and end velocities from the whole demo's differences, and every segment fitted to
+        # end exactly at its goal with the velocity the next one starts with (fit_dmp's v_end), so
+        # the state handed over at a boundary is the one the next segment was fitted with: short
+        # coarse segments otherwise end with a different velocity and the error carries on.
+        vp = vel[s.start]
+        w = rates[k]
+        vp_end = vel[s.stop]
+        # Body rate at the joint -> chart rate at the segment's chart goal: r_dot = J_r(r)^-1 omega.
+        # (Damped least squares: J_r is singular on whole turns |r| = 2 pi j, where only the rate
+        # about the chart's axis has a chart rate.)
+        jr = right_jacobian_so3(r[-1])
+        w_end = np.linalg.solve(jr.T @ jr + 1e-12 * np.eye(3), jr.T @ rates[k + 1])
+        # Position and chart share the segment's phase and dynamics: one fit of the six signals.
+        both = fit_dmp(t, np.concatenate([p, r], axis=1), v0=np.concatenate([vp, w]),
+                       v_end=np.concatenate([vp_end, w_end]), **kw)
         models.append(
-            SegmentModel(segment=s, t=t, pos=fit_dmp(t, p, v0=vp, **kw), rot=fit_dmp(t, r, v0=w, **kw),
+            SegmentModel(segment=s, t=t, pos=both.take_dims(slice(0, 3)), rot=both.take_dims(slice(3, 6)),
                          q0_xyzw=q[0].copy(), qg_xyzw=q[-1].copy(), gripper=demo.gripper[sl].copy())
         )
     return SkillModel(demo, segs, models, o)
 
 
-def _body_rates(t: np.ndarray, quat_xyzw: np.ndarray, i: int) -> np.ndarray:
-    # Body angular velocity at sample i from the neighbouring samples (central where possible).
-    a, b = max(i - 1, 0), min(i + 1, len(t) - 1)
-    rel = Rotation.from_quat(quat_xyzw[a]).inv() * Rotation.from_quat(quat_xyzw[b])
-    omega_mid = rel.as_rotvec() / (t[b] - t[a])
-    # Express it in the frame of sample i (the chart origin of the segment starting there).
-    r_ai = (Rotation.from_quat(quat_xyzw[i]).inv() * Rotation.from_quat(quat_xyzw[a])).as_matrix()
-    return r_ai @ omega_mid
+def _body_rates(t: np.ndarray, quat_xyzw: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Body angular velocity (K, 3) at samples ``i`` (K,), from the neighbouring samples.
+
+    Central where possible, expressed in the frame of sample ``i`` (the chart origin of the
+    segment starting there).
+    """
+    i = np.asarray(i)
+    a, b = np.maximum(i - 1, 0), np.minimum(i + 1, len(t) - 1)
+    ra, rb, ri = Rotation.from_quat(quat_xyzw[a]), Rotation.from_quat(quat_xyzw[b]), Rotation.from_quat(quat_xyzw[i])
+    omega_mid = (ra.inv() * rb).as_rotvec() / (t[b] - t[a])[:, None]
+    return np.einsum("kij,kj->ki", (ri.inv() * ra).as_matrix(), omega_mid)
 
 
 def concat_batches(parts: list[SynthBatch]) -> SynthBatch:
