@@ -127,9 +127,10 @@ def test_data_and_tasks(dataset):
     np.testing.assert_array_equal(col(data, "action"), np.concatenate([e.actions for e in eps]))
 
     tasks = pq.read_table(root / "meta/tasks.parquet")
-    names = tasks.column("__index_level_0__").to_pylist()
+    assert tasks.column_names == ["task_index", "task"]  # a named index, as pd.Index(tasks, name="task")
+    names = tasks.column("task").to_pylist()
     assert names == ["pick the cube", "place it"] and tasks.column("task_index").to_pylist() == [0, 1]
-    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["__index_level_0__"]
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
     ti = col(data, "task_index")
     assert [names[i] for i in ti[ei == 1]] == ["place it"] * eps[1].n
     assert set(ti[ei != 1]) == {0}
@@ -229,10 +230,12 @@ def test_rollover_to_new_files(tmp_path):
         times, frames = decode(root / f"videos/observation.images.front/chunk-000/file-{i:03d}.mp4")
         assert len(frames) == ep.n
         d = pq.read_table(root / f"data/chunk-000/file-{i:03d}.parquet")
-        np.testing.assert_allclose(col(d, "observation.joints"), ep.joints, atol=1e-6)
+        np.testing.assert_allclose(col(d, "observation.state.joint_position"), ep.joints, atol=1e-6)
         np.testing.assert_array_equal(col(d, "index"), np.arange(ep.n) + sum(e.n for e in eps[:i]))
     info = json.loads((root / "meta/info.json").read_text())
-    assert info["features"]["observation.joints"]["names"] == [f"j{i}" for i in range(7)]
+    assert info["features"]["observation.state.joint_position"]["names"] == [f"j{i}" for i in range(7)]
+    fte = json.loads((root / "meta/fte.json").read_text())
+    assert fte["joint_states"] == "observation.state.joint_position" and fte["joint_names"] == [f"j{i}" for i in range(7)]
 
 
 @pytest.mark.skipif(available_codecs()["av1"] is None, reason="no AV1 encoder in this PyAV build")

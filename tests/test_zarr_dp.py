@@ -23,7 +23,7 @@ from fte.io.zarr_dp import DPZarrWriter, write_dp_zarr
 H, W = 12, 16
 
 
-def make_episode(n: int, seed: int, cameras=("front", "wrist"), joints: bool = True) -> Episode:
+def make_episode(n: int, seed: int, cameras=("front", "wrist"), joints: bool = True, **kw) -> Episode:
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 10.0
     pos = np.stack([0.4 + 0.1 * np.sin(t + seed), 0.05 * np.cos(2 * t), 0.2 + 0.02 * t], 1)
@@ -32,7 +32,8 @@ def make_episode(n: int, seed: int, cameras=("front", "wrist"), joints: bool = T
     grip = (t > t[n // 2]).astype(float)
     imgs = {c: rng.integers(0, 256, (n, H, W, 3), dtype=np.uint8) for c in cameras}
     jq = rng.normal(size=(n, 7)) if joints else None
-    return Episode(t, pos, quat, grip, joints=jq, images=imgs, task="pick")
+    names = tuple(f"arm_j{j}" for j in range(7)) if joints else ()
+    return Episode(t, pos, quat, grip, joints=jq, joint_names=names, images=imgs, task="pick", **kw)
 
 
 def ref_state(ep: Episode) -> np.ndarray:
@@ -127,17 +128,18 @@ def test_dp_zarr_layout_and_content(tmp_path, chunk_frames):
     assert za["zarr_format"] == 2 and za["compressor"]["id"] == "blosc" and za["dtype"] == "<f4"
     ze = _zjson(out / "meta" / "episode_ends" / ".zarray")
     assert ze["compressor"] is None and ze["dtype"] == "<i8"
-    assert _zjson(out / "data" / "rgb_front" / ".zarray")["chunks"] == [1, H, W, 3]
+    # one dataset key per camera, default images_<i>: data/rgb_images_0 is the first camera
+    assert _zjson(out / "data" / "rgb_images_0" / ".zarray")["chunks"] == [1, H, W, 3]
 
     root = zarr.open(str(out), mode="r")
     n = sum(ep.n for ep in eps)
     ends = root["meta/episode_ends"][:]
     assert ends.dtype == np.int64
     np.testing.assert_array_equal(ends, np.cumsum([ep.n for ep in eps]))
-    assert set(root["data"].array_keys()) == {"action", "lowdim_ee_states", "lowdim_joint_states", "rgb_front",
-                                              "rgb_wrist"}
+    assert set(root["data"].array_keys()) == {"action", "lowdim_ee_states", "lowdim_joint_states", "rgb_images_0",
+                                              "rgb_images_1"}
     for key, shape, dtype in [("action", (n, 10), np.float32), ("lowdim_ee_states", (n, 10), np.float32),
-                              ("lowdim_joint_states", (n, 7), np.float32), ("rgb_front", (n, H, W, 3), np.uint8)]:
+                              ("lowdim_joint_states", (n, 7), np.float32), ("rgb_images_0", (n, H, W, 3), np.uint8)]:
         assert root["data"][key].shape == shape and root["data"][key].dtype == dtype
     if chunk_frames:
         assert root["data/action"].chunks == (chunk_frames, 10)
@@ -147,8 +149,8 @@ def test_dp_zarr_layout_and_content(tmp_path, chunk_frames):
     joints = root["data/lowdim_joint_states"][:]
     starts = np.concatenate([[0], ends[:-1]])
     for ep, a, b in zip(eps, starts, ends):
-        np.testing.assert_array_equal(root["data/rgb_front"][a:b], ep.images["front"])
-        np.testing.assert_array_equal(root["data/rgb_wrist"][a:b], ep.images["wrist"])
+        np.testing.assert_array_equal(root["data/rgb_images_0"][a:b], ep.images["front"])
+        np.testing.assert_array_equal(root["data/rgb_images_1"][a:b], ep.images["wrist"])
         np.testing.assert_allclose(state[a:b], ref_state(ep), atol=1e-6)
         np.testing.assert_allclose(joints[a:b], ep.joints, atol=1e-6)
         np.testing.assert_array_equal(act[a:b], ep.actions)
@@ -160,6 +162,16 @@ def test_dp_zarr_layout_and_content(tmp_path, chunk_frames):
         m = Rotation.from_quat(q).as_matrix()
         np.testing.assert_allclose(np.concatenate([m[:, :, 0], m[:, :, 1]], 1), s[:, 3:9], atol=1e-5)
         np.testing.assert_array_equal(act[a:b][:-1, 9], s[1:, 9])
+    # names and layouts in the metadata
+    fte = root.attrs["fte"]
+    assert fte["cameras"] == ["front", "wrist"] and fte["camera_keys"] == ["images_0", "images_1"]
+    assert fte["rgb_keys"] == {"front": "rgb_images_0", "wrist": "rgb_images_1"}
+    assert fte["rot6d"] == "columns" and fte["action"] == "delta"
+    assert fte["joint_states"] == "data/lowdim_joint_states" and fte["joint_names"] == [f"arm_j{j}" for j in range(7)]
+    assert root["data/lowdim_joint_states"].attrs["names"] == [f"arm_j{j}" for j in range(7)]
+    assert dict(root["data/rgb_images_1"].attrs) == {"camera": "wrist", "key": "images_1"}
+    assert root["data/lowdim_ee_states"].attrs["names"][3:9] == ["eef_R00", "eef_R10", "eef_R20", "eef_R01", "eef_R11",
+                                                                 "eef_R21"]
 
 
 def test_dp_zarr_without_joints_or_cameras(tmp_path):
@@ -169,6 +181,8 @@ def test_dp_zarr_without_joints_or_cameras(tmp_path):
     root = zarr.open(str(out), mode="r")
     assert set(root["data"].array_keys()) == {"action", "lowdim_ee_states"}
     np.testing.assert_array_equal(root["meta/episode_ends"][:], [6, 12])
+    # no joints: said so, and no array of zeros
+    assert root.attrs["fte"]["joint_states"] == "absent" and root.attrs["fte"]["joint_names"] == []
 
 
 def test_dp_zarr_checks_episodes(tmp_path):
@@ -179,6 +193,16 @@ def test_dp_zarr_checks_episodes(tmp_path):
     with pytest.raises(FteError, match="joints"):
         with DPZarrWriter(out, has_joints=True) as w:
             w.add_episode(make_episode(5, 0, joints=False))
+    with pytest.raises(FteError, match="joints"):  # the first episode had none: later ones may not either
+        with DPZarrWriter(out) as w:
+            w.add_episode(make_episode(5, 0, cameras=(), joints=False))
+            w.add_episode(make_episode(5, 1, cameras=()))
+    with pytest.raises(FteError, match="rot6d"):
+        with DPZarrWriter(out) as w:
+            w.add_episode(make_episode(5, 0, cameras=()))
+            w.add_episode(make_episode(5, 1, cameras=(), rot6d="rows"))
+    with pytest.raises(FteError, match="camera_keys"):
+        DPZarrWriter(out, cameras=["a", "b"], camera_keys=["k", "k"])
     with pytest.raises(FteError, match="no episodes"):
         with DPZarrWriter(out):
             pass
@@ -209,5 +233,5 @@ def test_dp_zarr_zip(tmp_path):
     store = zarr.storage.ZipStore(str(out), mode="r")
     root = zarr.open_group(store, mode="r")
     np.testing.assert_array_equal(root["meta/episode_ends"][:], [7, 14])
-    np.testing.assert_array_equal(root["data/rgb_front"][7:14], eps[1].images["front"])
+    np.testing.assert_array_equal(root["data/rgb_images_0"][7:14], eps[1].images["front"])
     store.close()

@@ -216,6 +216,9 @@ class CameraConfig(_Model):
     pose: Pose | None = None
     perturb: Bounded | None = None
     jitter: Bounded | None = None
+    #: Dataset key of the camera's images: demos.h5 ``obs/<key>``, zarr ``data/rgb_<key>``
+    #: (default ``images_<i>``, i = the camera's position in ``cameras``).
+    key: str | None = Field(None, pattern=r"^[A-Za-z0-9_.\-]+$")
 
     @model_validator(mode="after")
     def _placement(self):
@@ -245,11 +248,27 @@ class RenderConfig(_Model):
 
 
 class OutputConfig(_Model):
-    """Dataset formats written besides demos.h5."""
+    """Dataset formats written besides demos.h5, and their layouts (:mod:`fte.io.actions`)."""
 
     formats: list[Literal["dp-zarr", "lerobot"]] = []
     lerobot_codec: Literal["h264", "av1"] = "h264"
     task_text: str | None = None
+    #: 6D rotation layout of states and actions: first two columns of R (the paper's) or rows.
+    rot6d: Literal["columns", "rows"] = "columns"
+    #: Action layout: ``delta`` (the paper's) or ``absolute`` next target poses.
+    action: Literal["delta", "absolute"] = "delta"
+    #: Keep rendered images in demos.h5 too (the paper's HDF5-to-zarr converter reads them there).
+    h5_images: bool = False
+    #: Compressor of the zarr's images: lossless ``blosc`` or lossy ``jpegxl`` (needs imagecodecs).
+    image_codec: Literal["blosc", "jpegxl"] = "blosc"
+    #: JPEG XL quality, 1..100 (JPEG-style; default 92; 100 = lossless); only with ``jpegxl``.
+    image_quality: int | None = Field(None, ge=1, le=100)
+
+    @model_validator(mode="after")
+    def _image_quality(self):
+        if self.image_quality is not None and self.image_codec != "jpegxl":
+            raise ValueError(f"image_quality applies to image_codec 'jpegxl', not {self.image_codec!r}")
+        return self
 
 
 class BoxSelect(_Model):
@@ -394,6 +413,18 @@ class TaskConfig(_Model):
         """A path from the config, relative to its file's directory."""
         p = Path(p)
         return p if p.is_absolute() else (self.base_dir / p)
+
+    @model_validator(mode="after")
+    def _unique_camera_keys(self):
+        keys = self.camera_keys
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"cameras: dataset keys must be unique, got {list(keys)}")
+        return self
+
+    @property
+    def camera_keys(self) -> tuple[str, ...]:
+        """Each camera's dataset key: ``cameras[i].key``, default ``images_<i>``."""
+        return tuple(c.key or f"images_{i}" for i, c in enumerate(self.cameras))
 
     @property
     def expert_path(self) -> Path:

@@ -4,6 +4,16 @@ Demos are streamed one at a time: each is resampled to the dataset rate when it 
 exported, rendered, and appended to every open writer, so memory does not grow with the number
 of demos. Every writer writes to a temporary name and renames on success; if anything fails (or
 the run is interrupted) all of them are aborted and nothing that looks finished is left.
+
+Each camera has one dataset key (``cameras[i].key``, default ``images_<i>``): demos.h5
+``obs/<key>``, zarr ``data/rgb_<key>``; LeRobot names its video ``observation.images.<name>``.
+Images are stored once: in the datasets, and in demos.h5 only with ``output.h5_images: true``
+(or when no dataset is written, so that rendered images are not thrown away). Arm joints, when
+the batch carries them (``batch.extras["arm_q"]`` (N, T, J) rad, names in
+:attr:`OutputPlan.joint_names`), go to demos.h5 ``obs/arm_q`` + ``arm_joint_names``, zarr
+``data/lowdim_joint_states`` and LeRobot ``observation.state.joint_position``; without them every
+file says the joint states are absent. ``output.rot6d`` / ``output.action`` choose the layout of
+states and actions in all three files (:mod:`fte.io.actions`), recorded in their attributes.
 """
 
 from __future__ import annotations
@@ -44,6 +54,10 @@ class OutputPlan:
         Override of ``render.renderer``.
     contact_demos : int
         How many demos to sample frames from for the contact sheets.
+    extra_attrs : dict
+        Extra attributes of demos.h5's ``data`` group.
+    joint_names : tuple of str
+        Names of the arm joints in ``batch.extras["arm_q"]`` (default ``joint_<j>``).
     """
 
     out_dir: Path
@@ -54,6 +68,7 @@ class OutputPlan:
     renderer: str | None = None
     contact_demos: int = 6
     extra_attrs: dict = field(default_factory=dict)
+    joint_names: tuple[str, ...] = ()
 
 
 def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
@@ -70,6 +85,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     dict with the written paths (``demos_h5``, ``dp_zarr``, ``lerobot``), the dataset rate, the
     camera names and, when rendering, contact-sheet frames per camera (for :mod:`fte.plots`).
     """
+    from .io.actions import actions_from_poses, convention_attrs
     from .io.episode import Episode, resample_episode
     from .motion.attach import object_trajectories, segment_attachments
 
@@ -86,17 +102,35 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         renderer = DemoRenderer(cfg, scene, plan.renderer)
         cams = renderer.camera_names
     resample = plan.render or bool(plan.formats)
+    key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
+    keys = tuple(key_of[c] for c in cams)
+    oc = cfg.output
+    h5_images = bool(oc.h5_images) or not plan.formats
+    arm_q = b.extras.get("arm_q")
+    if arm_q is not None:
+        arm_q = np.asarray(arm_q, dtype=np.float64)
+        if arm_q.ndim != 3 or arm_q.shape[:2] != b.pos.shape[:2]:
+            from .errors import FteError
+
+            raise FteError(f"batch.extras['arm_q']: expected (N, T, J) = {b.pos.shape[:2]} + (J,), got {arm_q.shape}")
+    joint_names = tuple(plan.joint_names) or (
+        () if arm_q is None else tuple(f"joint_{j}" for j in range(arm_q.shape[2])))
+    conv = {"kind": oc.action, "rot6d": oc.rot6d}
     attach = segment_attachments(cfg, model)
     movable = tuple(renderer.movable) if renderer is not None else ()
     task_text = cfg.output.task_text or cfg.description or cfg.name
     info = {"demos_h5": out / "demos.h5", "rate_hz": rate if resample else None, "cameras": cams,
-            "contact": {c: [] for c in cams}}
+            "camera_keys": keys, "contact": {c: [] for c in cams}}
     contact_every = max(1, n // max(plan.contact_demos, 1))
     bar = reporter.bar(n, "rendering and writing demos" if plan.render else "writing demos") if reporter else None
     with contextlib.ExitStack() as stack:
-        h5 = stack.enter_context(TeleopH5Writer(out / "demos.h5", attrs={
+        h5 = stack.enter_context(TeleopH5Writer(out / "demos.h5", joint_names=joint_names or None, attrs={
             "fte_task": cfg.name, "fte_seed": res.perturbations.seed, "fte_expert": str(cfg.expert_path),
-            "fte_rate_hz": rate if resample else 0.0, "fte_cameras": list(cams), **plan.extra_attrs}))
+            "fte_rate_hz": rate if resample else 0.0, "fte_cameras": list(cams), "fte_camera_keys": list(keys),
+            "fte_h5_images": bool(h5_images and cams),
+            **{f"fte_{k}": v for k, v in convention_attrs(oc.action, oc.rot6d).items()},
+            "fte_joint_states": "obs/arm_q" if arm_q is not None else "absent",
+            **plan.extra_attrs}))
         shape = (cfg.cameras[0].height, cfg.cameras[0].width) if cams else None
         if plan.render and len({(c.height, c.width) for c in cfg.cameras}) > 1 and plan.formats:
             from .errors import FteError
@@ -106,8 +140,13 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         if "dp-zarr" in plan.formats:
             from .io.zarr_dp import DPZarrWriter
 
-            zw = stack.enter_context(DPZarrWriter(out / "dataset.zarr", cameras=cams, image_shape=shape,
-                                                  has_joints=False, attrs={"fte_task": cfg.name}))
+            from .io.image_codecs import image_compressor
+
+            zw = stack.enter_context(DPZarrWriter(
+                out / "dataset.zarr", cameras=cams, camera_keys=keys, image_shape=shape,
+                has_joints=arm_q is not None, joint_names=joint_names or None,
+                image_compressor=image_compressor(oc.image_codec, oc.image_quality) if cams else None,
+                attrs={"fte_task": cfg.name}))
             info["dp_zarr"] = out / "dataset.zarr"
         if "lerobot" in plan.formats:
             from .io.lerobot import LeRobotWriter
@@ -117,12 +156,14 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
 
                 raise FteError(f"render.rate_hz: LeRobot needs a whole number of frames per second, got {rate}")
             lw = stack.enter_context(LeRobotWriter(out / "lerobot", fps=int(round(rate)), cameras=cams,
-                                                   image_shape=shape, default_task=task_text,
-                                                   codec=cfg.output.lerobot_codec))
+                                                   camera_keys=keys, image_shape=shape, default_task=task_text,
+                                                   codec=cfg.output.lerobot_codec, has_joints=arm_q is not None,
+                                                   joint_names=joint_names or None))
             info["lerobot"] = out / "lerobot"
         offset = 0
         if plan.include_expert:
-            h5.add(expert, key="demo_0", attrs={"fte_expert": True})
+            h5.add(expert, key="demo_0", attrs={"fte_expert": True},
+                   actions=actions_from_poses(expert.pos, expert.quat_xyzw, expert.gripper, **conv))
             offset = 1
         for i in range(n):
             idx = int(res.perturbations.index[i])
@@ -136,10 +177,11 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                 "fte_method": plan.method,
             }
             t, p, q, g = b.t[i], b.pos[i], b.quat_xyzw[i], b.gripper[i]
+            jq = None if arm_q is None else arm_q[i]
             bounds = b.bounds
             images = {}
             if resample:
-                tr, pr, qr, gr, _ = resample_episode(t, p, q, g, rate)
+                tr, pr, qr, gr, jr = resample_episode(t, p, q, g, rate, joints=jq)
                 near = _nearest(t, tr)
                 bounds = np.unique(_nearest(tr, t[b.bounds]))
                 if renderer is not None:
@@ -149,7 +191,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     pert = camera_perturbations(cfg, res.perturbations.seed, idx)
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
                                                      jitter_seed=[res.perturbations.seed, idx, 0x1D])
-                    images = {f"images_{k}": frames[c] for k, c in enumerate(cams)}
+                    images = {k: frames[c] for k, c in zip(keys, cams)} if h5_images else {}
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}
                                                         for c, pt in zip(cams, pert)}
@@ -157,16 +199,18 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                         pick = np.linspace(0, len(tr) - 1, 6).astype(int)
                         for c in cams:
                             info["contact"][c].append((i, [frames[c][j] for j in pick], tr[pick] - tr[0]))
-                t, p, q, g = tr, pr, qr, gr
-                ep = Episode(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g,
+                t, p, q, g, jq = tr, pr, qr, gr, jr
+                ep = Episode(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g, joints=jq, joint_names=joint_names,
                              images={c: frames[c] for c in cams} if renderer is not None else {},
-                             task=task_text, attrs={"fte_index": idx})
+                             task=task_text, attrs={"fte_index": idx}, rot6d=oc.rot6d, action_kind=oc.action)
                 if zw is not None:
                     zw.add_episode(ep)
                 if lw is not None:
                     lw.add_episode(ep)
             attrs["fte_segment_bounds"] = np.asarray(bounds, dtype=np.int64)
-            h5.add_demo(f"demo_{i + offset}", t, p, q, g, attrs=attrs, marks=bounds[1:-1], images=images or None)
+            act = ep.actions if resample else actions_from_poses(p, q, g, **conv)
+            h5.add_demo(f"demo_{i + offset}", t, p, q, g, attrs=attrs, marks=bounds[1:-1], images=images or None,
+                        joints=jq, actions=act)
             if bar is not None:
                 bar.update(1)
     if bar is not None:

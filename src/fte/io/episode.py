@@ -1,7 +1,7 @@
 """One demonstration at the dataset rate, as the dataset writers take it.
 
 :class:`Episode` is what :class:`fte.io.zarr_dp.DPZarrWriter` and
-:class:`fte.io.lerobot.LeRobotWriter` write: poses, gripper, relative actions, optional joints
+:class:`fte.io.lerobot.LeRobotWriter` write: poses, gripper, actions, optional arm joints
 and camera images, all sampled on one regular clock (10 Hz by default, the paper's policy rate).
 :func:`resample_episode` brings a trajectory recorded at any rate onto that clock.
 """
@@ -16,13 +16,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import input_error
-from ..rotations import fix_quat_signs, rot6d_from_matrix
-from .actions import ACTION_DIM, actions_from_poses
+from ..rotations import fix_quat_signs
+from .actions import ACTION_DIM, ACTION_KINDS, ROT6D_CONVENTIONS, STATE_DIM, actions_from_poses, states_from_poses
 
 __all__ = ["Episode", "resample_episode", "STATE_DIM", "DEFAULT_RATE_HZ"]
 
-#: Width of :attr:`Episode.lowdim_ee_states`: ``[eef_pos (3), rot6d (6), gripper (1)]``.
-STATE_DIM = 10
 #: The dataset rate used when none is given, Hz.
 DEFAULT_RATE_HZ = 10.0
 
@@ -60,16 +58,22 @@ class Episode:
     gripper : (T,) float64
         Gripper command as recorded.
     actions : (T, 10) float32
-        ``[Δpos, rot6d(R_t^T R_{t+1}), gripper_{t+1}]`` (:func:`fte.io.actions.actions_from_poses`);
-        computed from the poses when not given.
+        In the layout ``action_kind`` / ``rot6d`` say (:mod:`fte.io.actions`): by default
+        ``[Δpos, rot6d(R_t^T R_{t+1}), gripper_{t+1}]``; computed from the poses when not given.
     joints : (T, J) float64 or None
-        Arm joint positions, rad.
+        Arm joint positions (``arm_q``), rad; None when the episode has no joint states.
     images : dict camera name -> (T, H, W, 3) uint8
         RGB frames per camera (OpenCV camera convention, row-major ``(H, W)``).
     task : str
         Natural-language task (LeRobot's per-episode task string).
     attrs : dict
         Free-form metadata (kept by the caller; the writers do not interpret it).
+    joint_names : tuple of str
+        Names of the ``J`` joints (empty: unnamed, or no joints).
+    rot6d : {"columns", "rows"}
+        6D rotation layout of :attr:`lowdim_ee_states` and of computed actions.
+    action_kind : {"delta", "absolute"}
+        Layout of :attr:`actions` (given actions are taken to be in this layout).
     """
 
     t: np.ndarray
@@ -81,6 +85,9 @@ class Episode:
     images: Mapping[str, np.ndarray] = field(default_factory=dict)
     task: str = ""
     attrs: dict[str, Any] = field(default_factory=dict)
+    joint_names: tuple[str, ...] = ()
+    rot6d: str = "columns"
+    action_kind: str = "delta"
 
     def __post_init__(self) -> None:
         src = "Episode"
@@ -97,11 +104,15 @@ class Episode:
             raise input_error(src, "eef_quat_xyzw", "zero or non-finite quaternion")
         q = q / norms[:, None]
         g = _gripper_1d(self.gripper, n, src)
+        if self.rot6d not in ROT6D_CONVENTIONS:
+            raise input_error(src, "rot6d", f"expected one of {list(ROT6D_CONVENTIONS)}, got {self.rot6d!r}")
+        if self.action_kind not in ACTION_KINDS:
+            raise input_error(src, "action_kind", f"expected one of {list(ACTION_KINDS)}, got {self.action_kind!r}")
         for name, a in (("t", t), ("eef_pos", pos), ("gripper", g)):
             if not np.all(np.isfinite(a)):
                 raise input_error(src, name, "non-finite values")
         if self.actions is None:
-            act = actions_from_poses(pos, q, g)
+            act = actions_from_poses(pos, q, g, kind=self.action_kind, rot6d=self.rot6d)
         else:
             act = _as_float(self.actions, "actions", (ACTION_DIM,), n, src).astype(np.float32)
         jq = None
@@ -110,6 +121,12 @@ class Episode:
             if jq.ndim != 2:
                 raise input_error(src, "joints", f"expected shape (T, J), got {jq.shape}")
             jq = _as_float(jq, "joints", (jq.shape[1],), n, src)
+            if not np.all(np.isfinite(jq)):
+                raise input_error(src, "joints", "non-finite values")
+        names = tuple(str(x) for x in (self.joint_names or ()))
+        if names and (jq is None or len(names) != jq.shape[1]):
+            raise input_error(src, "joint_names", f"{len(names)} names for "
+                                                  f"{'no joints' if jq is None else f'{jq.shape[1]} joints'}")
         imgs: dict[str, np.ndarray] = {}
         for k, im in dict(self.images or {}).items():
             im = np.asarray(im)
@@ -120,7 +137,8 @@ class Episode:
             raise input_error(src, "task", f"expected a string, got {type(self.task).__name__}")
         # Frozen dataclass: normalised copies are stored through object.__setattr__.
         for name, v in (("t", t), ("eef_pos", pos), ("eef_quat_xyzw", q), ("gripper", g), ("actions", act),
-                        ("joints", jq), ("images", imgs), ("attrs", dict(self.attrs or {}))):
+                        ("joints", jq), ("images", imgs), ("attrs", dict(self.attrs or {})),
+                        ("joint_names", names)):
             object.__setattr__(self, name, v)
 
     @property
@@ -135,11 +153,12 @@ class Episode:
     def lowdim_ee_states(self) -> np.ndarray:
         """(T, 10) float32 ``[eef_pos (3), rot6d(R_t) (6), gripper (1)]``.
 
-        ``rot6d`` is the first two columns of the end-effector rotation matrix, column-wise
-        (:func:`fte.rotations.rot6d_from_matrix`), as in Diffusion Policy's ``lowdim_ee_states``.
+        ``rot6d`` in the layout :attr:`rot6d` says: by default the first two columns of the
+        end-effector rotation matrix (the paper's convention, which its Diffusion Policy fork
+        stores as ``data/lowdim_ee_states``). Upstream Diffusion Policy's ``RotationTransformer``
+        (pytorch3d) reads the first two ROWS; write with ``rot6d="rows"`` for it.
         """
-        r6 = rot6d_from_matrix(Rotation.from_quat(self.eef_quat_xyzw).as_matrix())
-        return np.concatenate([self.eef_pos, r6, self.gripper[:, None]], axis=1).astype(np.float32)
+        return states_from_poses(self.eef_pos, self.eef_quat_xyzw, self.gripper, rot6d=self.rot6d)
 
     @property
     def camera_names(self) -> tuple[str, ...]:

@@ -4,12 +4,16 @@ Layout written (as ``LeRobotDataset`` / ``LeRobotDatasetMetadata`` of lerobot's 
 
     meta/info.json                      codebase_version "v3.0", fps, features, path templates, totals
     meta/stats.json                     per feature: min, max, mean, std, count, q01 q10 q50 q90 q99
-    meta/tasks.parquet                  task_index (int64), task strings as the pandas index
+    meta/tasks.parquet                  task_index (int64), task strings as the pandas index "task"
+    meta/fte.json                       fte's own record (lerobot ignores it): camera names and
+                                        dataset keys, rot6d / action layouts, joint states
     meta/episodes/chunk-000/file-000.parquet   one row per episode (indices, video spans, stats/…)
     data/chunk-CCC/file-FFF.parquet     one row per frame, one row group per episode
     videos/observation.images.<cam>/chunk-CCC/file-FFF.mp4   all episodes of a camera, back to back
 
-What is matched, from lerobot's ``src/lerobot/datasets/utils.py`` (``DEFAULT_DATA_PATH``,
+What is matched (against lerobot 0.6.1's source; ``tests/test_lerobot_meta.py`` checks the
+keys and types of every metadata file against a fixture taken from it), from lerobot's
+``src/lerobot/datasets/utils.py`` (``DEFAULT_DATA_PATH``,
 ``DEFAULT_VIDEO_PATH``, ``DEFAULT_EPISODES_PATH``, ``DEFAULT_TASKS_PATH``, ``DEFAULT_FEATURES``,
 ``create_empty_dataset_info``, ``update_chunk_file_indices``, ``load_tasks``),
 ``lerobot_dataset.py`` (``CODEBASE_VERSION = "v3.0"``, ``save_episode``,
@@ -25,10 +29,20 @@ and ``video_utils.py`` (``encode_video_frames``, ``get_video_info``):
   shape ``[1]``); video features ``dtype "video"``, shape ``[H, W, 3]``, names ``["height",
   "width", "channels"]`` and the ``info`` block of ``get_video_info`` read back from the
   written mp4 (``video.height``, ``video.width``, ``video.codec``, ``video.pix_fmt``,
-  ``video.is_depth_map``, ``video.fps``, ``video.channels``, ``has_audio``).
+  ``video.fps``, ``video.channels``, ``has_audio``) followed by the encoder settings as
+  ``get_video_info(path, video_encoder)`` records a ``VideoEncoderConfig`` (``video.g``,
+  ``video.crf``, ``video.preset``, ``video.fast_decode``, ``video.video_backend``,
+  ``video.extra_options``) and ``is_depth_map`` (``configs/video.py``, ``video_utils.py``).
+* arm joints, when the episodes have them, as ``observation.state.joint_position`` (float32,
+  ``names`` = joint names), the key of Hugging Face's own DROID port; lerobot's
+  ``dataset_to_policy_features`` types it as a state feature. Without joints the feature is
+  absent and ``meta/fte.json`` says ``"joint_states": "absent"``.
+* ``names`` of ``observation.state`` and ``action`` spell the layout (``eef_R10`` is row 1,
+  column 0 of the rotation matrix; ``delta_*`` or ``target_*`` actions, :mod:`fte.io.actions`).
 * data columns in feature order; 1-D float features as fixed-size lists (the arrow type of
   ``datasets.Sequence(length=D)``, which ``get_hf_features_from_features`` asks for), with the
-  ``huggingface`` schema metadata ``datasets`` writes; snappy compression, dictionary encoding.
+  ``huggingface`` schema metadata ``datasets`` 4.x writes (``Sequence`` serialises as
+  ``"_type": "List"``); snappy compression, dictionary encoding.
 * episode rows with ``episode_index``, ``tasks`` (list of str), ``length``,
   ``data/chunk_index``, ``data/file_index``, ``dataset_from_index``, ``dataset_to_index``,
   ``videos/<key>/{chunk_index,file_index,from_timestamp,to_timestamp}``,
@@ -37,9 +51,10 @@ and ``video_utils.py`` (``encode_video_frames``, ``get_video_info``):
   stream, so ``from_timestamp`` is the frame offset of the episode in its file over ``fps``
   (lerobot's running sum of episode durations) and ``from_timestamp + timestamp`` is the pts
   of each frame (how ``_query_videos`` seeks).
-* ``tasks.parquet`` as ``pandas.DataFrame({"task_index": ...}, index=tasks).to_parquet``
-  writes it (index column ``__index_level_0__`` and the ``pandas`` schema metadata, so
-  ``pd.read_parquet`` gives the task strings back as the index, which ``load_tasks`` needs).
+* ``tasks.parquet`` as ``pandas.DataFrame({"task_index": ...}, index=pd.Index(tasks,
+  name="task")).to_parquet`` writes it (``save_episode_tasks``): columns ``task_index``, ``task``
+  and the ``pandas`` schema metadata naming ``task`` as the index, so ``pd.read_parquet`` gives
+  the task strings back as the index (``load_tasks``) and HF ``datasets`` sees a ``task`` column.
 * stats: per episode over all its frames, images per channel scaled to 0..1 with shape
   ``(3, 1, 1)``; the dataset's as ``aggregate_feature_stats`` combines them (count-weighted
   means, parallel-variance std, count-weighted quantiles). Unlike lerobot, image stats use every
@@ -47,7 +62,7 @@ and ``video_utils.py`` (``encode_video_frames``, ``get_video_info``):
 * video: lerobot's encoder settings (``pix_fmt yuv420p``, ``g`` = 2 so every other frame is a
   key frame for fast random access), ``crf`` 18 for h264 / 23 for hevc / 30 for AV1 by default;
   files roll over to the next ``file-FFF`` (and ``chunk-CCC`` after ``chunks_size`` files) past
-  ``video_files_size_in_mb`` / ``data_files_size_in_mb`` as lerobot's writer does.
+  ``video_files_size_in_mb`` / ``data_files_size_in_mb`` (lerobot's defaults 200 and 100 MB).
 
 Streaming: each camera's container stays open across episodes, frames go to the encoder as
 each episode arrives, rows go through a ``pyarrow.parquet.ParquetWriter``; what is kept
@@ -72,8 +87,8 @@ import numpy as np
 
 from ..errors import FteError, input_error
 from .atomic import move_into_place
-from .actions import ACTION_DIM
-from .episode import STATE_DIM, Episode
+from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
+from .episode import Episode
 
 __all__ = [
     "LeRobotWriter",
@@ -87,7 +102,7 @@ __all__ = [
 CODEBASE_VERSION = "v3.0"
 DEFAULT_CHUNK_SIZE = 1000
 DEFAULT_DATA_FILE_SIZE_IN_MB = 100
-DEFAULT_VIDEO_FILE_SIZE_IN_MB = 500
+DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
 CHUNK_FILE_PATTERN = "chunk-{chunk_index:03d}/file-{file_index:03d}"
 DEFAULT_DATA_PATH = "data/" + CHUNK_FILE_PATTERN + ".parquet"
 DEFAULT_VIDEO_PATH = "videos/{video_key}/" + CHUNK_FILE_PATTERN + ".mp4"
@@ -96,18 +111,13 @@ DEFAULT_TASKS_PATH = "meta/tasks.parquet"
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 QUANTILE_KEYS = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
 
-#: Names of the 10 ``observation.state`` columns (:attr:`Episode.lowdim_ee_states`).
-DEFAULT_STATE_NAMES = (
-    "eef_pos_x", "eef_pos_y", "eef_pos_z",
-    "eef_rot6d_0", "eef_rot6d_1", "eef_rot6d_2", "eef_rot6d_3", "eef_rot6d_4", "eef_rot6d_5",
-    "gripper",
-)
-#: Names of the 10 ``action`` columns (:func:`fte.io.actions.actions_from_poses`).
-DEFAULT_ACTION_NAMES = (
-    "delta_pos_x", "delta_pos_y", "delta_pos_z",
-    "delta_rot6d_0", "delta_rot6d_1", "delta_rot6d_2", "delta_rot6d_3", "delta_rot6d_4", "delta_rot6d_5",
-    "gripper_next",
-)
+#: Names of the 10 ``observation.state`` columns (:attr:`Episode.lowdim_ee_states`), default layout.
+DEFAULT_STATE_NAMES = state_names("columns")
+#: Names of the 10 ``action`` columns (:func:`fte.io.actions.actions_from_poses`), default layout.
+DEFAULT_ACTION_NAMES = action_names("delta", "columns")
+#: Feature key of the arm joint positions (Hugging Face's DROID port uses it).
+JOINT_FEATURE = "observation.state.joint_position"
+FTE_META_PATH = "meta/fte.json"
 _DEFAULT_FEATURES = {
     "timestamp": {"dtype": "float32", "shape": [1], "names": None},
     "frame_index": {"dtype": "int64", "shape": [1], "names": None},
@@ -270,6 +280,9 @@ class LeRobotWriter:
         Dataset rate, Hz. Episodes must be sampled at it (``median(diff(t))`` within 1 %).
     cameras : sequence of str
         Written as video features ``observation.images.<camera>``.
+    camera_keys : sequence of str, optional
+        The cameras' dataset keys (demos.h5 ``obs/<key>``, zarr ``rgb_<key>``; default
+        ``images_<i>``), recorded in ``meta/fte.json``.
     image_shape : (H, W), optional
         Default: taken from the first episode. Even sizes are required for ``yuv420p``.
     robot_type : str
@@ -288,13 +301,17 @@ class LeRobotWriter:
         Extra encoder options (e.g. ``{"preset": "veryfast"}`` for libx264, ~2x faster to
         write); they override ``crf`` / ``gop``.
     state_names, action_names : sequence of 10 str, optional
-        ``names`` of ``observation.state`` / ``action`` (default :data:`DEFAULT_STATE_NAMES`,
-        :data:`DEFAULT_ACTION_NAMES`).
+        ``names`` of ``observation.state`` / ``action`` (default: spelled from the episodes'
+        layout, :func:`fte.io.actions.state_names`, :func:`fte.io.actions.action_names`).
+    has_joints : bool, optional
+        Write the episodes' joints as ``observation.state.joint_position`` (float32, J).
+        Default: whether the first episode has joints.
     joint_names : sequence of str, optional
-        When given, episodes' joints are written as ``observation.joints`` (float32, J).
+        ``names`` of the joint feature (implies ``has_joints``); default: the first episode's
+        ``joint_names``, else ``joint_<j>``.
     chunks_size, data_files_size_in_mb, video_files_size_in_mb
-        lerobot's file-rollover limits (1000 files per chunk, 100 MB, 500 MB), also stored in
-        ``info.json``.
+        lerobot's file-rollover limits (1000 files per chunk, 100 MB, 200 MB, lerobot 0.6.1's
+        defaults), also stored in ``info.json``.
 
     Examples
     --------
@@ -309,6 +326,7 @@ class LeRobotWriter:
         *,
         fps: int = 10,
         cameras: Sequence[str] = (),
+        camera_keys: Sequence[str] | None = None,
         image_shape: tuple[int, int] | None = None,
         robot_type: str | None = "spot",
         default_task: str | None = None,
@@ -319,6 +337,7 @@ class LeRobotWriter:
         encoder_options: Mapping[str, str] | None = None,
         state_names: Sequence[str] | None = None,
         action_names: Sequence[str] | None = None,
+        has_joints: bool | None = None,
         joint_names: Sequence[str] | None = None,
         chunks_size: int = DEFAULT_CHUNK_SIZE,
         data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
@@ -338,6 +357,11 @@ class LeRobotWriter:
             if not c or "/" in c:
                 raise input_error(self.root, "cameras", f"invalid camera name {c!r} (no '/', as lerobot requires)")
         self.video_keys = tuple(f"observation.images.{c}" for c in self.cameras)
+        keys = [f"images_{i}" for i in range(len(self.cameras))] if camera_keys is None else camera_keys
+        self.camera_keys = tuple(str(k) for k in keys)
+        if len(self.camera_keys) != len(self.cameras) or len(set(self.camera_keys)) != len(self.camera_keys):
+            raise input_error(self.root, "camera_keys", f"expected {len(self.cameras)} distinct keys, "
+                                                        f"got {list(self.camera_keys)}")
         self.image_shape = None if image_shape is None else self._check_hw(image_shape)
         self.robot_type = robot_type
         self.default_task = default_task or None
@@ -346,9 +370,14 @@ class LeRobotWriter:
         self.gop = None if gop is None else int(gop)
         self.pix_fmt = str(pix_fmt)
         self.encoder_options = {str(k): str(v) for k, v in (encoder_options or {}).items()}
-        self.state_names = self._names(state_names, DEFAULT_STATE_NAMES, STATE_DIM, "state_names")
-        self.action_names = self._names(action_names, DEFAULT_ACTION_NAMES, ACTION_DIM, "action_names")
+        self._state_names = None if state_names is None else self._names(state_names, None, STATE_DIM, "state_names")
+        self._action_names = None if action_names is None else self._names(action_names, None, ACTION_DIM,
+                                                                            "action_names")
+        self.rot6d: str | None = None
+        self.action_kind: str | None = None
         self.joint_names = None if joint_names is None else tuple(str(n) for n in joint_names)
+        self.has_joints = None if has_joints is None and self.joint_names is None else (
+            bool(has_joints) or self.joint_names is not None)
         if int(chunks_size) < 1:
             raise input_error(self.root, "chunks_size", f"expected a positive integer, got {chunks_size!r}")
         self.chunks_size = int(chunks_size)
@@ -424,15 +453,25 @@ class LeRobotWriter:
         """Task string -> task_index, in order of first use."""
         return dict(self._tasks)
 
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """``names`` of ``observation.state`` (spelled from the layout once the first episode is in)."""
+        return self._state_names or state_names(self.rot6d or "columns")
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        """``names`` of ``action``."""
+        return self._action_names or action_names(self.action_kind or "delta", self.rot6d or "columns")
+
     # features / schema --------------------------------------------------------------------
     def _features(self) -> dict[str, dict]:
         f: dict[str, dict] = {
             "observation.state": {"dtype": "float32", "shape": [STATE_DIM], "names": list(self.state_names)},
             "action": {"dtype": "float32", "shape": [ACTION_DIM], "names": list(self.action_names)},
         }
-        if self.joint_names is not None:
-            f["observation.joints"] = {"dtype": "float32", "shape": [len(self.joint_names)],
-                                       "names": list(self.joint_names)}
+        if self.has_joints:
+            f[JOINT_FEATURE] = {"dtype": "float32", "shape": [len(self.joint_names)],
+                                "names": list(self.joint_names)}
         for k in self.video_keys:
             h, w = self.image_shape
             f[k] = {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"]}
@@ -454,7 +493,7 @@ class LeRobotWriter:
             else:
                 fields.append(pa.field(k, pa.list_(scalar, ft["shape"][0])))
                 hf[k] = {"feature": {"dtype": ft["dtype"], "_type": "Value"}, "length": ft["shape"][0],
-                         "_type": "Sequence"}
+                         "_type": "List"}
         meta = {b"huggingface": json.dumps({"info": {"features": hf}}).encode()}
         return pa.schema(fields, metadata=meta)
 
@@ -473,10 +512,22 @@ class LeRobotWriter:
                 raise input_error(where, f"images[{c!r}]", f"frames are {shape}, expected {self.image_shape}")
         if self.cameras and self.pix_fmt in ("yuv420p", "yuv422p") and any(s % 2 for s in self.image_shape):
             raise input_error(where, "images", f"{self.pix_fmt} needs even (H, W), got {self.image_shape}")
-        if self.joint_names is not None:
+        if self.rot6d is None:
+            self.rot6d, self.action_kind = ep.rot6d, ep.action_kind
+        if (ep.rot6d, ep.action_kind) != (self.rot6d, self.action_kind):
+            raise input_error(where, "rot6d/action_kind", f"({ep.rot6d}, {ep.action_kind}) differs from the first "
+                                                          f"episode's ({self.rot6d}, {self.action_kind})")
+        if self.has_joints is None:
+            self.has_joints = ep.joints is not None
+        if self.has_joints and self.joint_names is None and ep.joints is not None:
+            self.joint_names = tuple(ep.joint_names) or tuple(f"joint_{j}" for j in range(ep.joints.shape[1]))
+        if self.has_joints:
             if ep.joints is None or ep.joints.shape[1] != len(self.joint_names):
                 got = None if ep.joints is None else ep.joints.shape[1]
                 raise input_error(where, "joints", f"expected {len(self.joint_names)} joint columns, got {got}")
+        elif ep.joints is not None:
+            raise input_error(where, "joints", "this episode has joints but the writer has none "
+                                               "(has_joints=False, or the first episode had none)")
         if ep.n > 1:
             dt = float(np.median(np.diff(ep.t)))
             if abs(dt * self.fps - 1.0) > 0.01:
@@ -500,8 +551,8 @@ class LeRobotWriter:
             "observation.state": ep.lowdim_ee_states,
             "action": ep.actions.astype(np.float32),
         }
-        if self.joint_names is not None:
-            cols["observation.joints"] = ep.joints.astype(np.float32)
+        if self.has_joints:
+            cols[JOINT_FEATURE] = ep.joints.astype(np.float32)
         frame_index = np.arange(n, dtype=np.int64)
         cols["timestamp"] = (frame_index / self.fps).astype(np.float32)
         cols["frame_index"] = frame_index
@@ -657,22 +708,23 @@ class LeRobotWriter:
         import pyarrow.parquet as pq
 
         names = list(self._tasks)
-        # What pandas' DataFrame({"task_index": ...}, index=tasks).to_parquet() stores.
+        # What pandas' DataFrame({"task_index": ...}, index=pd.Index(tasks, name="task")).to_parquet()
+        # stores (lerobot's save_episode_tasks / write_tasks): the named index as a column "task".
         pandas_meta = {
-            "index_columns": ["__index_level_0__"],
+            "index_columns": ["task"],
             "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
                                 "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
             "columns": [
                 {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
                  "numpy_type": "int64", "metadata": None},
-                {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
+                {"name": "task", "field_name": "task", "pandas_type": "unicode",
                  "numpy_type": "object", "metadata": None},
             ],
             "creator": {"library": "pyarrow", "version": pa.__version__},
             "pandas_version": "2.2.3",
         }
         schema = pa.schema(
-            [pa.field("task_index", pa.int64()), pa.field("__index_level_0__", pa.string())],
+            [pa.field("task_index", pa.int64()), pa.field("task", pa.string())],
             metadata={b"pandas": json.dumps(pandas_meta).encode()},
         )
         table = pa.Table.from_arrays(
@@ -682,22 +734,64 @@ class LeRobotWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, path)
 
+    def _encoder_info(self) -> dict[str, Any]:
+        """The encoder settings as lerobot's ``VideoEncoderConfig`` fields (``video.<field>``)."""
+        opts = {"crf": str(self.crf)}
+        if self.gop is not None:
+            opts["g"] = str(self.gop)
+        opts.update(self.encoder_options)
+
+        def num(v):
+            try:
+                return int(v)
+            except (TypeError, ValueError):
+                try:
+                    return float(v)
+                except (TypeError, ValueError):
+                    return v
+
+        extra = {k: v for k, v in opts.items() if k not in ("crf", "g", "preset")}
+        return {
+            "video.g": None if "g" not in opts else num(opts["g"]),
+            "video.crf": num(opts["crf"]),
+            "video.preset": None if "preset" not in opts else num(opts["preset"]),
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": extra,
+        }
+
     def _video_info(self, key: str) -> dict[str, Any]:
         import av
 
         path = self._tmp / DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
         with av.open(str(path), "r") as f:
             s = f.streams.video[0]
-            return {
+            info = {
                 "video.height": s.height,
                 "video.width": s.width,
                 "video.codec": s.codec_context.codec.canonical_name,
                 "video.pix_fmt": s.pix_fmt,
-                "video.is_depth_map": False,
                 "video.fps": int(s.base_rate),
                 "video.channels": 3,
                 "has_audio": len(f.streams.audio) > 0,
             }
+        # get_video_info(path, video_encoder): encoder fields (vcodec and pix_fmt come from the
+        # stream), then is_depth_map (False for an RGBEncoderConfig).
+        info.update(self._encoder_info())
+        info["is_depth_map"] = False
+        return info
+
+    def _fte_meta(self) -> dict[str, Any]:
+        return {
+            "writer": "fte.io.lerobot.LeRobotWriter",
+            "cameras": list(self.cameras),
+            "camera_keys": list(self.camera_keys),
+            "video_keys": dict(zip(self.cameras, self.video_keys)),
+            **convention_attrs(self.action_kind, self.rot6d),
+            "state_feature": "observation.state",
+            "joint_states": JOINT_FEATURE if self.has_joints else "absent",
+            "joint_names": list(self.joint_names or ()) if self.has_joints else [],
+        }
 
     def close(self) -> None:
         """Finish every file, write ``meta/`` and move the dataset to ``root``."""
@@ -717,22 +811,24 @@ class LeRobotWriter:
             features = self._features()
             for k in self.video_keys:
                 features[k]["info"] = self._video_info(k)
+            # Field order of lerobot's DatasetInfo.to_dict() (``tools`` is dropped when unset).
             info = {
                 "codebase_version": CODEBASE_VERSION,
-                "robot_type": self.robot_type,
+                "fps": self.fps,
+                "features": features,
                 "total_episodes": self._n_eps,
                 "total_frames": self._n_frames,
                 "total_tasks": len(self._tasks),
                 "chunks_size": self.chunks_size,
                 "data_files_size_in_mb": self.data_files_size_in_mb,
                 "video_files_size_in_mb": self.video_files_size_in_mb,
-                "fps": self.fps,
-                "splits": {"train": f"0:{self._n_eps}"},
                 "data_path": DEFAULT_DATA_PATH,
                 "video_path": DEFAULT_VIDEO_PATH if self.video_keys else None,
-                "features": features,
+                "robot_type": self.robot_type,
+                "splits": {"train": f"0:{self._n_eps}"},
             }
             _write_json(info, self._tmp / "meta" / "info.json")
+            _write_json(self._fte_meta(), self._tmp / FTE_META_PATH)
             stats = {k: _tolist(r.result()) for k, r in self._stats.items()}
             _write_json(stats, self._tmp / "meta" / "stats.json")
             move_into_place(self._tmp, self.root)

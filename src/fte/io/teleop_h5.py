@@ -35,7 +35,7 @@ import numpy as np
 from ..demo import Demo, make_demo, marks_to_indices
 from ..errors import FteError, input_error
 from .atomic import move_into_place
-from .actions import actions_from_poses
+from .actions import ACTION_DIM, actions_from_poses
 
 __all__ = ["list_demo_keys", "read_teleop_h5", "TeleopH5Writer", "write_teleop_h5"]
 
@@ -386,6 +386,7 @@ class TeleopH5Writer:
         joints: np.ndarray | None = None,
         images: Mapping[str, np.ndarray] | Sequence[np.ndarray] | None = None,
         marks=None,
+        actions: np.ndarray | None = None,
     ) -> None:
         """Write one demo group ``data/<key>``.
 
@@ -402,13 +403,15 @@ class TeleopH5Writer:
         joints : (T, J) array, rad, optional
             Written as ``obs/arm_q``.
         images : dict name -> (T, H, W, 3) uint8, or a list of such arrays, optional
-            Written as ``obs/images_<name>`` (a name already starting with ``images_`` is kept),
-            one chunk per frame.
+            Written as ``obs/<name>`` (a dataset key such as ``images_0``), one chunk per frame;
+            a list index or an all-digit name ``k`` is written as ``obs/images_<k>``.
         marks : split indices or (T,) per-step flags, optional
             Written as ``obs/marks``: (T,) uint8 flags, or (M,) int64 split indices when two
             marks are adjacent (flags could not tell them apart).
 
-        ``actions`` (T, 10) are computed with :func:`fte.io.actions.actions_from_poses`.
+        actions : (T, 10) array, optional
+            Written as ``actions``; default :func:`fte.io.actions.actions_from_poses` (delta,
+            rot6d columns) of the (float32-rounded) poses.
         """
         self._check_open()
         key = f"demo_{key}" if isinstance(key, (int, np.integer)) else str(key)
@@ -451,11 +454,18 @@ class TeleopH5Writer:
         if images is not None:
             items = images.items() if isinstance(images, Mapping) else enumerate(images)
             for k, im in items:
-                name = str(k) if str(k).startswith("images_") else f"images_{k}"
+                name = f"images_{k}" if str(k).isdigit() else str(k)
+                if not name or "/" in name or name in ("eef_pos", "eef_quat", "gripper", "t", "arm_q", "marks"):
+                    raise input_error(where, "images", f"invalid image key {name!r}")
                 im = np.asarray(im)
                 if im.dtype != np.uint8 or im.ndim != 4 or len(im) != n:
                     raise input_error(where, name, f"expected ({n}, H, W, C) uint8, got {im.shape} {im.dtype}")
                 imgs[name] = im
+        act = None
+        if actions is not None:
+            act = as2d(actions, "actions", ACTION_DIM).astype(np.float32)
+            if len(act) != n:
+                raise input_error(where, "actions", f"length {len(act)} does not match the {n} timestamps")
         mk = marks_to_indices(marks_from_value(marks, n) if marks is not None else None, n, source=f"{where}: marks")
 
         comp = {"compression": self.compression} if self.compression else {}
@@ -476,7 +486,7 @@ class TeleopH5Writer:
                 flags = np.zeros(n, dtype=np.uint8)
                 flags[list(mk)] = 1
                 obs.create_dataset("marks", data=flags, **comp)
-        grp.create_dataset("actions", data=actions_from_poses(p, q, g[:, 0]), **comp)
+        grp.create_dataset("actions", data=actions_from_poses(p, q, g[:, 0]) if act is None else act, **comp)
         grp.attrs["num_samples"] = n
         _set_attrs(grp, attrs, where)
         self._keys.append(key)
@@ -486,13 +496,14 @@ class TeleopH5Writer:
             if np.isfinite(dt) and dt > 0:
                 self._rates.append(1.0 / dt)
 
-    def add(self, demo: Demo, key: str | int | None = None, *, attrs: Mapping | None = None) -> str:
+    def add(self, demo: Demo, key: str | int | None = None, *, attrs: Mapping | None = None,
+            actions: np.ndarray | None = None) -> str:
         """Write a :class:`fte.Demo` (its joints, marks and ``images_*`` extras included); returns the key."""
         key = f"demo_{len(self._keys)}" if key is None else key
         images = {k: v for k, v in demo.extras.items() if k.startswith("images_")}
         self.add_demo(
             key, demo.t, demo.pos, demo.quat_xyzw, demo.gripper,
-            attrs=attrs, joints=demo.joints, images=images or None, marks=list(demo.marks) or None,
+            attrs=attrs, joints=demo.joints, images=images or None, marks=list(demo.marks) or None, actions=actions,
         )
         return self._keys[-1]
 

@@ -1,12 +1,19 @@
 """Diffusion Policy's zarr replay buffer: a streaming, atomic writer.
 
-Layout (zarr format v2, which Diffusion Policy's zarr 2.x reads; written here with zarr 3)::
+Layout (zarr format v2, which Diffusion Policy's zarr 2.x reads; written here with zarr 3), with
+the key names of the paper's Diffusion Policy fork (``rgb_images_<k>``, ``lowdim_ee_states``,
+``lowdim_joint_states``; upstream Diffusion Policy picks keys by name in its task config)::
 
-    .zgroup  .zattrs  .zmetadata        root group (attrs: ``fte`` writer info + caller's attrs)
-    data/action                (ΣT, 10) float32  [Δpos, rot6d(R_t^T R_{t+1}), gripper_{t+1}]
+    .zgroup  .zattrs  .zmetadata        root group (attrs: ``fte`` = writer info, camera names and
+                                        keys, rot6d / action layouts, joint states; + caller's attrs)
+    data/action                (ΣT, 10) float32  delta (default) or absolute (:mod:`fte.io.actions`)
     data/lowdim_ee_states      (ΣT, 10) float32  [eef_pos, rot6d(R_t), gripper]
-    data/lowdim_joint_states   (ΣT, J)  float32  only when the writer has joints
-    data/rgb_<camera>          (ΣT, H, W, 3) uint8, one chunk per frame
+    data/lowdim_joint_states   (ΣT, J)  float32  only when the episodes have joints (attr ``names``);
+                                        otherwise the root attrs say ``joint_states: "absent"``
+    data/rgb_<key>             (ΣT, H, W, 3) uint8, one chunk per frame; ``key`` is the camera's
+                                        dataset key (default ``images_<i>``, as demos.h5 ``obs/<key>``),
+                                        attrs ``camera`` and ``key``; Blosc or JPEG XL
+                                        (:mod:`fte.io.image_codecs`)
     meta/episode_ends          (E,) int64, cumulative ends (episode i is rows
                                ``episode_ends[i-1]:episode_ends[i]``), uncompressed, one chunk
 
@@ -44,8 +51,8 @@ import numpy as np
 
 from ..errors import FteError, input_error
 from .atomic import move_into_place
-from .actions import ACTION_DIM
-from .episode import STATE_DIM, Episode
+from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
+from .episode import Episode
 
 __all__ = ["DPZarrWriter", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]
 
@@ -115,18 +122,23 @@ class DPZarrWriter:
     path : str or path-like
         Destination ``.zarr`` directory (or ``.zarr.zip``); replaced if it exists, only at close.
     cameras : sequence of str
-        Cameras written as ``data/rgb_<camera>``; every episode must have images for each
+        Camera names (keys of ``Episode.images``); every episode must have images for each
         (extra cameras of an episode are not written).
+    camera_keys : sequence of str, optional
+        Dataset key of each camera, written as ``data/rgb_<key>`` (default ``images_<i>``).
     image_shape : (H, W), optional
         Image size; default: taken from the first episode. Every episode must match.
-    has_joints : bool
+    has_joints : bool, optional
         Write ``data/lowdim_joint_states`` (every episode must then have joints, all with the
-        same J).
+        same J). Default: whether the first episode has joints.
     joint_names : sequence of str, optional
         Stored as the ``names`` attribute of ``data/lowdim_joint_states`` (implies
-        ``has_joints``; fixes J).
+        ``has_joints``; fixes J). Default: the first episode's ``joint_names``.
     compressor : numcodecs codec, optional
-        Compressor of every data array (default :func:`default_compressor`).
+        Compressor of the low-dim arrays (default :func:`default_compressor`).
+    image_compressor : numcodecs codec, optional
+        Compressor of the image arrays (default: ``compressor``); e.g.
+        :func:`fte.io.image_codecs.image_compressor` ``("jpegxl", quality)``.
     chunk_frames : int, optional
         Chunk length (rows) of the low-dim arrays. Default: Diffusion Policy's 2 MB target,
         ``ceil(2e6 / row_bytes)`` (50 000 rows for 10 float32).
@@ -145,10 +157,12 @@ class DPZarrWriter:
         path: str | os.PathLike,
         *,
         cameras: Sequence[str] = (),
+        camera_keys: Sequence[str] | None = None,
         image_shape: tuple[int, int] | None = None,
-        has_joints: bool = False,
+        has_joints: bool | None = None,
         joint_names: Sequence[str] | None = None,
         compressor: Any = None,
+        image_compressor: Any = None,
         chunk_frames: int | None = None,
         attrs: Mapping[str, Any] | None = None,
     ) -> None:
@@ -159,16 +173,26 @@ class DPZarrWriter:
         if not parent.is_dir():
             raise input_error(self.path, None, f"output directory {str(parent)!r} does not exist")
         self.cameras = tuple(str(c) for c in cameras)
-        for c in self.cameras:
-            if not _NAME_RE.match(c):
-                raise input_error(self.path, "cameras", f"camera name {c!r}: use letters, digits, '_', '-', '.'")
         if len(set(self.cameras)) != len(self.cameras):
             raise input_error(self.path, "cameras", f"duplicate camera names in {list(self.cameras)}")
+        keys = [f"images_{i}" for i in range(len(self.cameras))] if camera_keys is None else camera_keys
+        self.camera_keys = tuple(str(k) for k in keys)
+        if len(self.camera_keys) != len(self.cameras):
+            raise input_error(self.path, "camera_keys", f"{len(self.camera_keys)} keys for {len(self.cameras)} cameras")
+        for k in self.camera_keys:
+            if not _NAME_RE.match(k):
+                raise input_error(self.path, "camera_keys", f"camera key {k!r}: use letters, digits, '_', '-', '.'")
+        if len(set(self.camera_keys)) != len(self.camera_keys):
+            raise input_error(self.path, "camera_keys", f"duplicate camera keys in {list(self.camera_keys)}")
         self.image_shape = None if image_shape is None else _check_hw(image_shape, self.path)
         self.joint_names = None if joint_names is None else tuple(str(n) for n in joint_names)
-        self.has_joints = bool(has_joints) or self.joint_names is not None
+        self.has_joints = None if has_joints is None and self.joint_names is None else (
+            bool(has_joints) or self.joint_names is not None)
         self.n_joints = None if self.joint_names is None else len(self.joint_names)
         self.compressor = default_compressor() if compressor is None else compressor
+        self.image_compressor = self.compressor if image_compressor is None else image_compressor
+        self.rot6d: str | None = None
+        self.action_kind: str | None = None
         if chunk_frames is not None and (int(chunk_frames) != chunk_frames or chunk_frames < 1):
             raise input_error(self.path, "chunk_frames", f"expected a positive integer, got {chunk_frames!r}")
         self.chunk_frames = None if chunk_frames is None else int(chunk_frames)
@@ -212,13 +236,14 @@ class DPZarrWriter:
         row_bytes = itemsize * int(np.prod(row_shape))
         return max(1, math.ceil(TARGET_CHUNK_BYTES / row_bytes))
 
-    def _array(self, name: str, row_shape: tuple[int, ...], dtype, chunk_len: int, attrs=None) -> _Appender:
+    def _array(self, name: str, row_shape: tuple[int, ...], dtype, chunk_len: int, attrs=None,
+               compressor=None) -> _Appender:
         arr = self._data.create_array(
             name,
             shape=(0,) + row_shape,
             chunks=(chunk_len,) + row_shape,
             dtype=dtype,
-            compressors=self.compressor,
+            compressors=self.compressor if compressor is None else compressor,
             fill_value=0,
         )
         if attrs:
@@ -227,9 +252,15 @@ class DPZarrWriter:
 
     def _create_arrays(self, ep: Episode) -> None:
         f32 = np.dtype(np.float32)
-        self._app["action"] = self._array("action", (ACTION_DIM,), f32, self._chunk_len((ACTION_DIM,), 4))
+        conv = convention_attrs(self.action_kind, self.rot6d)
+        self._app["action"] = self._array(
+            "action", (ACTION_DIM,), f32, self._chunk_len((ACTION_DIM,), 4),
+            {"names": list(action_names(self.action_kind, self.rot6d)), "layout": conv["action_layout"],
+             "rot6d": self.rot6d},
+        )
         self._app["lowdim_ee_states"] = self._array(
-            "lowdim_ee_states", (STATE_DIM,), f32, self._chunk_len((STATE_DIM,), 4)
+            "lowdim_ee_states", (STATE_DIM,), f32, self._chunk_len((STATE_DIM,), 4),
+            {"names": list(state_names(self.rot6d)), "layout": conv["state_layout"], "rot6d": self.rot6d},
         )
         if self.has_joints:
             j = self.n_joints
@@ -237,9 +268,10 @@ class DPZarrWriter:
             self._app["lowdim_joint_states"] = self._array(
                 "lowdim_joint_states", (j,), f32, self._chunk_len((j,), 4), attrs
             )
-        for c in self.cameras:
+        for c, k in zip(self.cameras, self.camera_keys):
             h, w = self.image_shape
-            self._app[f"rgb_{c}"] = self._array(f"rgb_{c}", (h, w, 3), np.dtype(np.uint8), 1)
+            self._app[f"rgb_{k}"] = self._array(f"rgb_{k}", (h, w, 3), np.dtype(np.uint8), 1,
+                                                {"camera": c, "key": k}, compressor=self.image_compressor)
 
     def _check(self, ep: Episode) -> None:
         where = f"{self.path}[episode {len(self._ends)}]"
@@ -253,6 +285,15 @@ class DPZarrWriter:
                 self.image_shape = (int(shape[0]), int(shape[1]))
             if tuple(shape) != tuple(self.image_shape):
                 raise input_error(where, f"images[{c!r}]", f"frames are {tuple(shape)}, expected {self.image_shape}")
+        if self.rot6d is None:
+            self.rot6d, self.action_kind = ep.rot6d, ep.action_kind
+        if (ep.rot6d, ep.action_kind) != (self.rot6d, self.action_kind):
+            raise input_error(where, "rot6d/action_kind", f"({ep.rot6d}, {ep.action_kind}) differs from the first "
+                                                          f"episode's ({self.rot6d}, {self.action_kind})")
+        if self.has_joints is None:
+            self.has_joints = ep.joints is not None
+        if self.has_joints and self.joint_names is None and not self._ends and ep.joint_names:
+            self.joint_names = tuple(ep.joint_names)
         if self.has_joints:
             if ep.joints is None:
                 raise input_error(where, "joints", "the writer has joints but this episode has none")
@@ -260,6 +301,9 @@ class DPZarrWriter:
                 self.n_joints = int(ep.joints.shape[1])
             if ep.joints.shape[1] != self.n_joints:
                 raise input_error(where, "joints", f"{ep.joints.shape[1]} columns, expected {self.n_joints}")
+        elif ep.joints is not None:
+            raise input_error(where, "joints", "this episode has joints but the writer has none "
+                                               "(has_joints=False, or the first episode had none)")
 
     def add_episode(self, ep: Episode) -> None:
         """Append one episode (its rows, images and a new ``episode_ends`` entry)."""
@@ -272,8 +316,8 @@ class DPZarrWriter:
         self._app["lowdim_ee_states"].append(ep.lowdim_ee_states)
         if self.has_joints:
             self._app["lowdim_joint_states"].append(ep.joints.astype(np.float32))
-        for c in self.cameras:
-            self._app[f"rgb_{c}"].append(ep.images[c])
+        for c, k in zip(self.cameras, self.camera_keys):
+            self._app[f"rgb_{k}"].append(ep.images[c])
         self._total += ep.n
         self._ends.append(self._total)
 
@@ -295,7 +339,12 @@ class DPZarrWriter:
             arr[:] = ends
             self._root.attrs.update({
                 "fte": {"writer": "fte.io.zarr_dp.DPZarrWriter", "n_episodes": len(ends), "n_frames": int(ends[-1]),
-                        "cameras": list(self.cameras)},
+                        "cameras": list(self.cameras), "camera_keys": list(self.camera_keys),
+                        "rgb_keys": {c: f"rgb_{k}" for c, k in zip(self.cameras, self.camera_keys)},
+                        **convention_attrs(self.action_kind, self.rot6d),
+                        "joint_states": "data/lowdim_joint_states" if self.has_joints else "absent",
+                        "joint_names": list(self.joint_names or ()),
+                        "image_codec": _codec_id(self.image_compressor) if self.cameras else None},
                 **self._attrs,
             })
             zarr.consolidate_metadata(str(self._tmp), zarr_format=2)
@@ -332,6 +381,15 @@ class DPZarrWriter:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 
+def _codec_id(codec) -> str | None:
+    if codec is None:
+        return None
+    try:
+        return str(codec.get_config()["id"])
+    except Exception:  # a codec without numcodecs' config interface
+        return type(codec).__name__
+
+
 def _check_hw(shape, where) -> tuple[int, int]:
     try:
         h, w = (int(v) for v in shape)
@@ -345,15 +403,14 @@ def _check_hw(shape, where) -> tuple[int, int]:
 def write_dp_zarr(path: str | os.PathLike, episodes, **kwargs) -> int:
     """Write episodes to a Diffusion Policy zarr in one call; returns the number of frames.
 
-    ``kwargs`` go to :class:`DPZarrWriter`; ``has_joints`` defaults to whether the first
-    episode has joints and ``cameras`` to its cameras.
+    ``kwargs`` go to :class:`DPZarrWriter`; ``cameras`` defaults to the first episode's cameras
+    (and ``has_joints`` to whether it has joints).
     """
     it = iter(episodes)
     try:
         first = next(it)
     except StopIteration:
         raise input_error(path, "episodes", "no episodes given") from None
-    kwargs.setdefault("has_joints", first.joints is not None)
     kwargs.setdefault("cameras", list(first.images))
     with DPZarrWriter(path, **kwargs) as w:
         w.add_episode(first)
