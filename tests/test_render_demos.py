@@ -112,18 +112,25 @@ def test_render_writes_images_and_datasets(rendered_run):
     with h5py.File(out / "demos.h5", "r") as f:
         g = f["data/demo_1"]
         t_n = g["obs/eef_pos"].shape[0]
-        assert g["obs/images_0"].shape == (t_n, 48, 64, 3) and g["obs/images_0"].dtype == np.uint8
-        assert g["obs/images_1"].shape == (t_n, 48, 64, 3)
+        # images are stored once: in the datasets, not in demos.h5 (output.h5_images defaults to false)
+        assert not [k for k in g["obs"] if k.startswith("images")]
+        assert f["data"].attrs["fte_h5_images"] == False  # noqa: E712 (numpy bool)
+        assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_0", "images_1"]
+        assert f["data"].attrs["fte_rot6d"] == "columns" and f["data"].attrs["fte_action"] == "delta"
+        assert f["data"].attrs["fte_joint_states"] == "absent" and "arm_q" not in g["obs"]
         t = g["obs/t"][:, 0]
         assert np.median(np.diff(t)) == pytest.approx(0.2)  # the dataset rate, not 30 Hz
-        img = g["obs/images_0"][t_n // 2]
-        assert img.std() > 5  # a scene, not a blank frame
         assert "front" in json.loads(g.attrs["fte_camera_perturbation"])
     import zarr
 
     z = zarr.open(str(out / "dataset.zarr"), mode="r")
     ends = z["meta/episode_ends"][:]
-    assert len(ends) == 2 and z["data/rgb_front"].shape == (ends[-1], 48, 64, 3)
+    # one key per camera: the first camera is images_0 here as in demos.h5
+    assert len(ends) == 2 and z["data/rgb_images_0"].shape == (ends[-1], 48, 64, 3)
+    assert z["data/rgb_images_1"].attrs["camera"] == "wrist"
+    assert z["data/rgb_images_0"][t_n // 2].std() > 5  # a scene, not a blank frame
+    assert z.attrs["fte"]["joint_states"] == "absent" and "lowdim_joint_states" not in z["data"]
+    assert json.loads(open(str(out / "dataset.zarr" / "data" / "rgb_images_0" / ".zarray")).read())["compressor"]["id"] == "blosc"
     assert z["data/action"].shape == (ends[-1], 10)
     info = json.loads((out / "lerobot" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 2 and info["total_frames"] == int(ends[-1]) and info["fps"] == 5
@@ -159,3 +166,61 @@ def test_interrupted_render_leaves_nothing_finished(tmp_path, monkeypatch):
     left = sorted(p.name for p in out.iterdir())
     assert "demos.h5" not in left and "dataset.zarr" not in left and "lerobot" not in left
     assert not [p for p in left if p.startswith(".")]  # no temporaries either
+
+
+@pytest.fixture(scope="module")
+def rendered_custom(tmp_path_factory):
+    """One small rendered demo with every output option away from its default."""
+    pytest.importorskip("imagecodecs")
+    root = tmp_path_factory.mktemp("render_custom")
+    assert main(["example", "write", "write-a", str(root / "task")]) == 0
+    cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
+    for cam in cfg["cameras"]:
+        cam["width"], cam["height"] = 32, 24
+    cfg["cameras"][1]["key"] = "images_2"
+    cfg["render"]["rate_hz"] = 2.0
+    cfg["output"] = {"formats": ["dp-zarr", "lerobot"], "rot6d": "rows", "action": "absolute", "h5_images": True,
+                     "image_codec": "jpegxl", "image_quality": 95}
+    (root / "task" / "task.yaml").write_text(yaml.safe_dump(cfg))
+    out = root / "out"
+    assert main(["synth", str(root / "task" / "task.yaml"), "--out", str(out), "--num-demos", "1", "--render",
+                 "--no-plots", "--quiet"]) == 0
+    return out
+
+
+def test_output_options_reach_every_file(rendered_custom):
+    import zarr
+
+    from fte.io.image_codecs import jpegxl_distance, register_codecs
+
+    out = rendered_custom
+    with h5py.File(out / "demos.h5", "r") as f:
+        a = f["data"].attrs
+        assert json.loads(a["fte_camera_keys"]) == ["images_0", "images_2"] and a["fte_h5_images"]
+        assert a["fte_rot6d"] == "rows" and a["fte_action"] == "absolute"
+        g = f["data/demo_0"]
+        h5_imgs = {k: g[f"obs/{k}"][()] for k in ("images_0", "images_2")}  # h5_images: true, keys as configured
+        pos, quat, act = g["obs/eef_pos"][()], g["obs/eef_quat"][()], g["actions"][()]
+    m = Rotation.from_quat(quat.astype(np.float64)).as_matrix()
+    # absolute actions in the rows layout: [p_{t+1}, first two rows of R_{t+1}, g_{t+1}]
+    np.testing.assert_allclose(act[:-1, :3], pos[1:], atol=1e-6)
+    np.testing.assert_allclose(act[:-1, 3:9], np.concatenate([m[1:, 0, :], m[1:, 1, :]], 1), atol=2e-6)
+
+    z = zarr.open(str(out / "dataset.zarr"), mode="r")
+    assert set(z["data"].array_keys()) == {"action", "lowdim_ee_states", "rgb_images_0", "rgb_images_2"}
+    assert z.attrs["fte"]["rot6d"] == "rows" and z.attrs["fte"]["action"] == "absolute"
+    zcfg = json.loads((out / "dataset.zarr" / "data" / "rgb_images_2" / ".zarray").read_text())["compressor"]
+    assert zcfg["id"] == "imagecodecs_jpegxl" and zcfg["distance"] == pytest.approx(jpegxl_distance(95))
+    st = z["data/lowdim_ee_states"][:]
+    np.testing.assert_allclose(st[:, 3:9], np.concatenate([m[:, 0, :], m[:, 1, :]], 1), atol=2e-6)
+    register_codecs()
+    for k, ref in h5_imgs.items():  # demos.h5 holds the lossless frames: the reference for the lossy zarr
+        # 32x24 frames are all edges: quality 95 decodes at about 37 dB here (40+ dB at 240x320,
+        # benchmarks/bench_storage.py); a wrong decode or a swapped camera is below 15 dB.
+        assert _psnr(zarr.open(str(out / "dataset.zarr"), mode="r")[f"data/rgb_{k}"][:] / 255.0, ref / 255.0) > 33.0
+
+    fte = json.loads((out / "lerobot" / "meta" / "fte.json").read_text())
+    assert fte["camera_keys"] == ["images_0", "images_2"] and fte["rot6d"] == "rows" and fte["action"] == "absolute"
+    info = json.loads((out / "lerobot" / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["names"][:4] == ["target_pos_x", "target_pos_y", "target_pos_z", "target_R00"]
+    assert info["features"]["observation.state"]["names"][3:6] == ["eef_R00", "eef_R01", "eef_R02"]
