@@ -15,7 +15,6 @@ Needs the ``datasets`` extra (imagecodecs) for the JPEG XL rows.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -36,7 +35,8 @@ def psnr(ref: np.ndarray, got: np.ndarray) -> tuple[float, float]:
     err = (ref.astype(np.float64) - got.astype(np.float64)) ** 2
     per = err.reshape(len(err), -1).mean(axis=1)
     pooled = err.mean()
-    f = lambda m: float("inf") if m == 0 else 10 * np.log10(255.0**2 / m)  # noqa: E731
+    def f(m):
+        return float("inf") if m == 0 else 10 * np.log10(255.0**2 / m)
     return f(pooled), f(per.max())
 
 

@@ -4,10 +4,12 @@
 compress, about 31 MB per push-pick-place demo with two 240x320 cameras at 10 Hz).
 
 ``jpegxl`` is the numcodecs codec of the ``imagecodecs`` package (codec id
-``imagecodecs_jpegxl``), the codec Diffusion Policy registers for its real-robot datasets
-(``diffusion_policy/codecs/imagecodecs_numcodecs.py``: ``register_codecs()`` registers its copy of
-``imagecodecs.numcodecs.JpegXl`` with numcodecs, and ``real_data_conversion.py`` stores images with
-``JpegXl(level=..., numthreads=1)``, one frame per chunk). A zarr written here opens wherever a
+``imagecodecs_jpegxl``), as Diffusion Policy registers it for its real-robot datasets:
+``diffusion_policy/codecs/imagecodecs_numcodecs.py`` holds a copy of ``imagecodecs.numcodecs``
+whose ``register_codecs()`` registers every codec (``JpegXl`` among them) with numcodecs, and its
+``get_default_image_compressor`` picks ``JpegXl(effort=3, distance=0.3, decodingspeed=1)`` when
+JPEG XL is available; the UMI conversion scripts built on it store camera images with
+``JpegXl(level=..., numthreads=1)``, one frame per chunk, as here. A zarr written here opens wherever a
 ``imagecodecs_jpegxl`` codec is registered with numcodecs: Diffusion Policy after its
 ``register_codecs()``, or any process after :func:`register_codecs` here (or
 ``imagecodecs.numcodecs.register_codecs()``). The stored codec configuration holds only the
@@ -81,7 +83,7 @@ def _imagecodecs(what: str):
 @functools.cache
 def _jpegxl_class(what: str = "output.image_codec"):
     _, icn = _imagecodecs(what)
-    base = getattr(icn, "Jpegxl", None) or getattr(icn, "JpegXl")
+    base = getattr(icn, "Jpegxl", None) or icn.JpegXl  # renamed from JpegXl in newer imagecodecs
 
     class JpegXl(base):
         """imagecodecs' JPEG XL numcodecs codec whose stored configuration Diffusion Policy's copy reads."""
