@@ -25,6 +25,7 @@ BENCHES = [
     ("obstacle-aware synthesis vs movement_primitives", "bench_avoid.py", [], ["--gaussians", "300000", "--demos", "64"]),
     ("FTE vs the baselines", "bench_baselines.py", [], ["--demos", "64"]),
     ("CPU renderer", "bench_render.py", [], ["--quick"]),
+    ("storage per rendered demo", "bench_storage.py", ["--demos", "1"], ["--demos", "1"]),
 ]
 
 RATIO = re.compile(r"ratio|fps|x\s*$", re.I)
