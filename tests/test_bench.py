@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 
+import _metric_reference as R  # tests/_metric_reference.py
 import numpy as np
 import pytest
 
 from fte.cli import main
 from fte.pipeline import run_eval
-
-import _metric_reference as R  # tests/_metric_reference.py
 
 
 @pytest.fixture(scope="module")

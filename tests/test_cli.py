@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import _metric_reference as R  # tests/_metric_reference.py
 import h5py
 import numpy as np
 import pytest
@@ -11,8 +12,6 @@ import pytest
 from fte.cli import main
 from fte.io.actions import poses_from_actions
 from fte.rotations import geodesic_angle
-
-import _metric_reference as R  # tests/_metric_reference.py
 
 
 def test_example_list(capsys):

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import smooth_demo
 from scipy.spatial.transform import Rotation
 
-from conftest import smooth_demo
 from fte.demo import make_demo
 from fte.motion.dmp import fit_dmp, forcing_transform, rollout
 from fte.motion.segment import SegmentOptions, segment

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fte.robot import load_robot, posed_robot_gaussians, robot_surface_points, spot_arm_options
+from fte.robot import (
+    load_robot,
+    posed_robot_gaussians,
+    robot_surface_points,
+    spot_arm_options,
+)
 from fte.robot.surface import robot_surface
 from fte.scene.align import align_scene
 from fte.scene.transform import Sim3, transform_scene

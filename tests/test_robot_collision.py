@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 
 from fte.motion.avoid import AvoidContext
-from fte.robot import (arm_collisions, arm_collisions_from_density, collision_points, load_robot,
-                       posed_collision_points, spot_arm_options, tool_poses)
+from fte.robot import (
+    arm_collisions,
+    arm_collisions_from_density,
+    collision_points,
+    load_robot,
+    posed_collision_points,
+    spot_arm_options,
+    tool_poses,
+)
 from fte.robot.meshes import load_meshes
 from fte.scene.density import DensityField, build_density_index
 

@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from fte.robot import IKResult, check_feasibility, joint_speeds, load_robot, spot_arm_options
+from fte.robot import (
+    IKResult,
+    check_feasibility,
+    joint_speeds,
+    load_robot,
+    spot_arm_options,
+)
 
 pytest.importorskip("pinocchio")
 

@@ -6,8 +6,16 @@ import pytest
 from pydantic import ValidationError
 
 from fte.errors import FteError
-from fte.robot import (PoseOptions, RobotOptions, link_poses, load_robot, spot_arm_options, spot_arm_urdf,
-                       tool_jacobians, tool_poses)
+from fte.robot import (
+    PoseOptions,
+    RobotOptions,
+    link_poses,
+    load_robot,
+    spot_arm_options,
+    spot_arm_urdf,
+    tool_jacobians,
+    tool_poses,
+)
 
 pin = pytest.importorskip("pinocchio")
 
