@@ -49,8 +49,10 @@ def ref_sh_basis(d, degree):
 
 
 def ref_render(means, quats, scales, opac, sh, viewmat, K, width, height, bg=(0, 0, 0),
-               near=0.01, far=100.0, degree=None):
-    """Per-pixel front-to-back compositing over all depth-sorted Gaussians (float64, no tiles)."""
+               near=0.01, far=1e10, degree=None, antialiased=False):
+    """Per-pixel front-to-back compositing over all depth-sorted Gaussians (float64, no tiles).
+
+    ``antialiased``: gsplat's compensation, opacity * sqrt(det(cov2d) / det(cov2d + 0.3 I))."""
     means, quats, scales, opac, sh = (np.asarray(a, np.float64) for a in (means, quats, scales, opac, sh))
     viewmat, K = np.asarray(viewmat, np.float64), np.asarray(K, np.float64)
     bg = np.asarray(bg, np.float64)
@@ -76,10 +78,14 @@ def ref_render(means, quats, scales, opac, sh, viewmat, K, width, height, bg=(0,
             J[:, 0, 2] = -fx * xc / z**2
             J[:, 1, 1] = fy / z
             J[:, 1, 2] = -fy * yc / z**2
-            cov2 = J @ covc @ np.transpose(J, (0, 2, 1)) + 0.3 * np.eye(2)
+            cov2 = J @ covc @ np.transpose(J, (0, 2, 1))
+            det0 = np.linalg.det(cov2)
+            cov2 = cov2 + 0.3 * np.eye(2)
             uv = np.stack([fx * x / z + cx, fy * y / z + cy], 1)
         det = cov2[:, 0, 0] * cov2[:, 1, 1] - cov2[:, 0, 1] ** 2
         ok = (z > near) & (z < far) & (det > 0)
+        if antialiased:
+            opac = opac * np.sqrt(np.clip(det0 / np.maximum(det, 1e-10), 0.0, None))
         campos = -Rv.T @ tv
         d = means - campos
         d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -132,7 +138,7 @@ def check(g, cam, bg=(0, 0, 0), min_psnr=45.0, **kw):
     ours = render(*g, cam.viewmat, cam.K, cam.width, cam.height, background=bg, **kw)
     ref_rgb, ref_a, ref_d = ref_render(*g, cam.viewmat, cam.K, cam.width, cam.height, bg=bg,
                                        degree=kw.get("sh_degree"), near=kw.get("near", 0.01),
-                                       far=kw.get("far", 100.0))
+                                       far=kw.get("far", 1e10), antialiased=kw.get("antialiased", False))
     assert ours.rgb.shape == (cam.height, cam.width, 3) and ours.rgb.dtype == np.float32
     assert ours.alpha.shape == ours.depth.shape == (cam.height, cam.width)
     p = psnr(ours.rgb, ref_rgb)
@@ -383,3 +389,77 @@ def test_gsplat_args():
     kt = to_gsplat_args(m, q, s, o, sh, cam.viewmat, cam.K, W, H, torch_module=torch, device="cpu")
     assert isinstance(kt["means"], torch.Tensor) and tuple(kt["viewmats"].shape) == (1, 4, 4)
     assert kt["sh_degree"] == 3
+
+
+# ---------------------------------------------------------------------------------------------
+# renderer fidelity (issue 10 C): long thin Gaussians, far plane, antialiased mode
+# ---------------------------------------------------------------------------------------------
+def _needle(length_px, angle_deg, z=2.0, f=100.0, opacity=0.9, thin=1e-5):
+    """One Gaussian seen as a needle of ``length_px`` (its 3-sigma length is ``length_px`` px)
+    in the image plane at ``angle_deg`` from the x axis, at depth ``z`` in front of a camera at the
+    origin with focal length ``f`` px."""
+    a = np.deg2rad(angle_deg)
+    q_xyzw = Rotation.from_euler("z", a).as_quat()
+    sigma = (length_px / 6.0) * z / f  # m
+    return (np.array([[0.0, 0.0, z]], np.float32), q_xyzw[[3, 0, 1, 2]][None].astype(np.float32),
+            np.array([[sigma, thin, thin]], np.float32), np.array([opacity], np.float32),
+            np.array([[[0.9, -0.4, 0.2]]], np.float32))
+
+
+@pytest.mark.parametrize("length,angle,tol", [(64, -30.0, 1e-5), (140, -30.0, 1e-5), (140, 17.0, 1e-5),
+                                              (300, 60.0, 2e-4)])
+def test_long_thin_needle_matches_per_pixel_reference(length, angle, tol):
+    """A 64 px needle at -30 deg (and longer ones): the box spans many tiles and the exponent at
+    the tile corners far from the needle's axis is below exp's range; every pixel must still
+    match the per-pixel reference (this lost whole tiles before: alpha off by up to 0.27). The
+    300 px needle's tolerance is the float32 conic's (the exponent is a difference of terms
+    ~1e5 there; gsplat's float32 kernels have the same)."""
+    w, h = 160, 112
+    g = _needle(length, angle)
+    # the needle's position against the 16 px tile grid decides which corners underflow
+    for ox in np.arange(0.0, 16.0, 2.0):
+        for oy in (0.0, 5.3, 11.1):
+            k = np.array([[100.0, 0, w / 2 + ox], [0, 100.0, h / 2 + oy], [0, 0, 1]])
+            cam = Camera(K=k, viewmat=np.eye(4), height=h, width=w)
+            ours = render(*g, cam.viewmat, cam.K, w, h)
+            ref_rgb, ref_a, _ = ref_render(*g, cam.viewmat, cam.K, w, h)
+            assert ref_a.max() > 0.8 and (ref_a > 1e-3).sum() > length  # a long visible needle
+            assert np.abs(ours.alpha - ref_a).max() < tol, (ox, oy)
+            assert np.abs(ours.rgb - ref_rgb).max() < tol, (ox, oy)
+
+
+def test_far_plane_default_is_gsplats():
+    from fte.scene.render.cpu import FAR_PLANE
+
+    assert FAR_PLANE == 1e10
+    cam = Camera.from_fov(W, H, np.deg2rad(60))
+    far = (np.array([[0.0, 0.0, 500.0]], np.float32), np.array([[1, 0, 0, 0]], np.float32),
+           np.full((1, 3), 40.0, np.float32), np.array([0.9], np.float32), np.full((1, 1, 3), 1.0, np.float32))
+    assert render(*far, cam.viewmat, cam.K, W, H).alpha.max() > 0.5  # 500 m away: drawn
+    a = to_gsplat_args(*far, cam.viewmat, cam.K, W, H)
+    assert a["far_plane"] == 1e10 and a["near_plane"] == 0.01
+
+
+def test_antialiased_matches_compensation_formula():
+    """rasterize_mode="antialiased": opacity * sqrt(det(S) / det(S + 0.3 I)) (gsplat's formula)."""
+    rng = np.random.default_rng(21)
+    g = random_gaussians(rng, 120, 2, scale=(0.002, 0.05))  # small ones: compensation far from 1
+    cam = camera()
+    ours, _, _ = check(g, cam, antialiased=True)
+    plain = render(*g, cam.viewmat, cam.K, W, H)
+    assert np.abs(ours.alpha - plain.alpha).max() > 0.05  # it changes the image
+    # a single Gaussian's peak: the closed form at its centre pixel
+    cam1 = Camera(K=np.array([[100.0, 0, 8.5], [0, 100.0, 8.5], [0, 0, 1]]), viewmat=np.eye(4), height=17, width=17)
+    s = 0.004  # 0.2 px at z = 2: S = 0.04 I px^2
+    one = (np.array([[0.0, 0.0, 2.0]], np.float32), np.array([[1, 0, 0, 0]], np.float32),
+           np.full((1, 3), s, np.float32), np.array([0.8], np.float32), np.zeros((1, 1, 3), np.float32))
+    r = render(*one, cam1.viewmat, cam1.K, 17, 17, antialiased=True)
+    s2 = (100.0 * s / 2.0) ** 2
+    assert np.isclose(r.alpha[8, 8], 0.8 * np.sqrt(s2 * s2 / (s2 + 0.3) ** 2), rtol=1e-5)
+    assert to_gsplat_args(*one, cam1.viewmat, cam1.K, 17, 17, antialiased=True)["rasterize_mode"] == "antialiased"
+    assert to_gsplat_args(*one, cam1.viewmat, cam1.K, 17, 17)["rasterize_mode"] == "classic"
+    # the scene's flag is the default of render_scene
+    sc = GaussianScene(*one, antialiased=True)
+    assert np.array_equal(render_scene(sc, cam1).alpha, r.alpha)
+    assert np.array_equal(render_scene_any(sc, cam1, renderer="cpu").alpha, r.alpha)
+    assert GaussianScene.concat([sc, GaussianScene(*one)]).antialiased

@@ -387,8 +387,8 @@ def _spec_decode_smallest_three(b):
     return np.array(out)
 
 
-def _spec_spz_payload(version, n, deg, fbits, pos_int, alpha_u8, color_u8, scale_u8, rot_bytes, sh_u8):
-    head = struct.pack("<IIIBBBB", 0x5053474E, version, n, deg, fbits, 0, 0)
+def _spec_spz_payload(version, n, deg, fbits, pos_int, alpha_u8, color_u8, scale_u8, rot_bytes, sh_u8, flags=0):
+    head = struct.pack("<IIIBBBB", 0x5053474E, version, n, deg, fbits, flags, 0)
     pos = b"".join(struct.pack("<i", int(v))[:3] for v in pos_int.reshape(-1))
     return head + pos + alpha_u8.tobytes() + color_u8.tobytes() + scale_u8.tobytes() + rot_bytes + sh_u8.tobytes()
 
@@ -396,6 +396,7 @@ def _spec_spz_payload(version, n, deg, fbits, pos_int, alpha_u8, color_u8, scale
 def _spec_case(rng, n, deg):
     pos_int = rng.integers(-(1 << 23), 1 << 23, size=(n, 3))
     alpha = rng.integers(0, 256, size=n, dtype=np.uint8)
+    alpha[:3] = (0, 255, 1)  # the ends of the range decode exactly too
     color = rng.integers(0, 256, size=(n, 3), dtype=np.uint8)
     scale = rng.integers(0, 256, size=(n, 3), dtype=np.uint8)
     sh = rng.integers(0, 256, size=(n, (deg + 1) ** 2 - 1, 3), dtype=np.uint8)
@@ -424,7 +425,9 @@ def test_spz_reader_against_spec_bytes(tmp_path, version, deg):
     s = read_spz(p, coordinate=None)
     assert s.n == n and s.sh_degree == deg
     np.testing.assert_allclose(s.means, pos_int / 2.0 ** fbits, rtol=1e-7)
-    np.testing.assert_allclose(s.opacities, np.clip(alpha / 255.0, 1 / 255, 254 / 255), atol=1e-7)
+    # the spec's decoding a / 255, exactly (no clipping to [1/255, 254/255])
+    np.testing.assert_array_equal(s.opacities, (alpha / 255.0).astype(np.float32))
+    assert not s.antialiased
     np.testing.assert_allclose(s.sh[:, 0], (color / 255.0 - 0.5) / 0.15, atol=1e-6)
     np.testing.assert_allclose(s.scales, np.exp(scale / 16.0 - 10.0), rtol=1e-6)
     np.testing.assert_allclose(s.sh[:, 1:], (sh.astype(float) - 128) / 128, atol=1e-7)
@@ -623,3 +626,28 @@ def test_read_write_scene_dispatch(tmp_path):
         read_scene(tmp_path / "s.obj")
     with pytest.raises(FteError, match="unknown scene format"):
         write_scene(tmp_path / "s.obj", s)
+
+
+def test_spz_antialiased_flag_read_written_and_rendered(tmp_path):
+    """The header's antialiased flag (0x1) lands on the scene and switches the renderers to gsplat's
+    antialiased mode by default."""
+    from fte.scene.cameras import Camera
+    from fte.scene.render import render_scene
+
+    rng = np.random.default_rng(3)
+    n, deg = 12, 0
+    pos_int, alpha, color, scale, sh = _spec_case(rng, n, deg)
+    pos_int = np.c_[rng.integers(-400, 400, (n, 2)), rng.integers(2000, 3000, n)]  # in front, fbits 10
+    scale[:] = 80  # exp(-5) = 6.7 mm
+    rot = _spec_smallest_three(Rotation.random(n, random_state=1).as_quat())
+    for flags, want in ((0x1, True), (0x0, False)):
+        p = tmp_path / f"f{flags}.spz"
+        p.write_bytes(gzip.compress(_spec_spz_payload(3, n, deg, 10, pos_int, alpha, color, scale, rot, sh, flags)))
+        sc = read_spz(p, coordinate=None)
+        assert sc.antialiased is want
+        write_spz(tmp_path / "again.spz", sc, coordinate=None)  # the flag survives a write
+        assert read_spz(tmp_path / "again.spz", coordinate=None).antialiased is want
+        cam = Camera.look_at((0, 0, 0), (0, 0, 1), up=(0, -1, 0), width=40, height=30)
+        r = render_scene(sc, cam, renderer="cpu")
+        r_aa = render_scene(sc, cam, renderer="cpu", antialiased=True)
+        assert np.array_equal(r.alpha, r_aa.alpha) is want

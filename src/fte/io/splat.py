@@ -60,6 +60,7 @@ import struct
 import tempfile
 import warnings
 import zlib
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -687,9 +688,11 @@ def read_spz(path: str | os.PathLike, *, coordinate: str | None = "RDF") -> Gaus
     Returns
     -------
     GaussianScene
-        Decoded as the reference does: positions ``int24 / 2^fractionalBits``, opacities
-        ``clip(a / 255, 1/255, 254/255)``, DC ``(c / 255 - 0.5) / 0.15``, scales
+        Decoded as the format specifies: positions ``int24 / 2^fractionalBits``, opacities
+        ``a / 255`` exactly (0 and 1 included), DC ``(c / 255 - 0.5) / 0.15``, scales
         ``exp(s / 16 - 10)``, SH ``(b - 128) / 128``. SH degree 4 is cut to 3 (warning).
+        ``antialiased`` is the header's antialiased flag (renderers then use gsplat's
+        ``rasterize_mode="antialiased"``).
     """
     target = _resolve_coordinate(coordinate)
     data = _read_bytes(path)
@@ -703,7 +706,7 @@ def read_spz(path: str | os.PathLike, *, coordinate: str | None = "RDF") -> Gaus
         fixed = np.where(fixed & 0x800000, fixed - (1 << 24), fixed)
         means = (fixed.astype(np.float64) / float(1 << hdr["fractional_bits"])).reshape(n, 3)
     _check_finite(path, "positions", means)
-    opac = np.clip(np.frombuffer(alpha_b, dtype=np.uint8) / 255.0, 1.0 / 255.0, 254.0 / 255.0)
+    opac = np.frombuffer(alpha_b, dtype=np.uint8) / 255.0  # the format's decoding, exactly
     dc = (np.frombuffer(color_b, dtype=np.uint8).reshape(n, 3) / 255.0 - 0.5) / _SPZ_COLOR_SCALE
     scales = np.exp(np.frombuffer(scale_b, dtype=np.uint8).reshape(n, 3) / 16.0 - 10.0)
     if version >= 3:
@@ -725,7 +728,8 @@ def read_spz(path: str | os.PathLike, *, coordinate: str | None = "RDF") -> Gaus
         if payload is not None and len(payload) >= 4:
             stored = SPZ_COORDINATE_SYSTEMS.get(struct.unpack_from("<I", payload)[0], "RUB")
         means, quats, sh = _convert_axes(means, quats, sh, spz_axes_matrix(stored, target))
-    return _scene(means, quats, _linear_scales(path, "scales", scales, MAX_SCALE_M), opac, sh)
+    scene = _scene(means, quats, _linear_scales(path, "scales", scales, MAX_SCALE_M), opac, sh)
+    return replace(scene, antialiased=bool(hdr["flags"] & _SPZ_FLAG_ANTIALIASED))
 
 
 def write_spz(
@@ -737,7 +741,7 @@ def write_spz(
     fractional_bits: int = 12,
     sh1_bits: int = 5,
     sh_rest_bits: int = 4,
-    antialiased: bool = False,
+    antialiased: bool | None = None,
 ) -> None:
     """Write a Niantic ``.spz`` with the reference quantisation.
 
@@ -755,8 +759,9 @@ def write_spz(
         Fixed-point fraction bits of positions (reference: 12, ~0.24 mm; range +-2048 m).
     sh1_bits, sh_rest_bits : int, 1..8
         Precision kept for SH band 1 and bands 2-3 (reference defaults 5 and 4).
-    antialiased : bool
-        Set the header's antialiased (mip-splatting) flag.
+    antialiased : bool or None
+        Set the header's antialiased (mip-splatting) flag; ``None``: the scene's own
+        ``antialiased``.
     """
     if version not in (2, 3, 4):
         raise input_error(path, "version", f"{version}, expected 2, 3 or 4")
@@ -798,6 +803,8 @@ def write_spz(
     qsh = np.floor((qsh + np.floor(bucket / 2)) / bucket) * bucket
     sh_b = np.clip(qsh, 0, 255).astype(np.uint8).tobytes()
     streams = [pos_b, alpha_b, color_b, scale_b, rot_b, sh_b]
+    if antialiased is None:
+        antialiased = bool(getattr(scene, "antialiased", False))
     flags = _SPZ_FLAG_ANTIALIASED if antialiased else 0
     if version < 4:
         raw = _LEGACY_HEADER.pack(_SPZ_MAGIC, version, n, deg, fractional_bits, flags, 0) + b"".join(streams)

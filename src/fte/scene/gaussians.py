@@ -46,6 +46,9 @@ class GaussianScene:
         Object label per Gaussian (-1: background / static scene).
     label_names : tuple of str
         ``label_names[i]`` names label ``i``.
+    antialiased : bool
+        Trained with antialiasing (Mip-Splatting-style compensation, e.g. the spz header flag):
+        renderers then default to gsplat's ``rasterize_mode="antialiased"``.
     """
 
     means: np.ndarray
@@ -55,6 +58,7 @@ class GaussianScene:
     sh: np.ndarray
     labels: np.ndarray = field(default=None)  # type: ignore[assignment]
     label_names: tuple[str, ...] = ()
+    antialiased: bool = False
 
     def __post_init__(self):
         n = len(self.means)
@@ -103,7 +107,8 @@ class GaussianScene:
 
     @staticmethod
     def concat(scenes: "list[GaussianScene]") -> "GaussianScene":
-        """Join scenes (SH padded with zeros to the highest degree; label names merged)."""
+        """Join scenes (SH padded with zeros to the highest degree; label names merged;
+        antialiased if any part is)."""
         if not scenes:
             raise FteError("GaussianScene.concat: no scenes")
         k = max(s.sh.shape[1] for s in scenes)
@@ -121,6 +126,7 @@ class GaussianScene:
             sh=np.concatenate(sh).astype(np.float32),
             labels=np.concatenate(labels),
             label_names=tuple(names),
+            antialiased=any(s.antialiased for s in scenes),
         )
 
 

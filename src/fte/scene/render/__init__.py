@@ -1,7 +1,7 @@
 """Gaussian-splat renderers behind one signature.
 
 Every renderer is a function ``render(means (N,3), quats_wxyz (N,4), scales (N,3), opacities (N,),
-sh (N,K,3), viewmat (4,4), K (3,3), width, height, *, background, near, far, sh_degree) ->
+sh (N,K,3), viewmat (4,4), K (3,3), width, height, *, background, near, far, sh_degree, antialiased) ->
 RenderResult`` (``rgb`` (H,W,3), ``alpha`` (H,W), ``depth`` (H,W) expected view z). See
 :mod:`fte.scene.render.cpu` for the conventions (OpenCV cameras, pixel centres at +0.5).
 
@@ -57,7 +57,9 @@ def get_renderer(name: str = "auto") -> RenderFn:
 
 
 def render_scene(scene: "GaussianScene", camera: "Camera", renderer: str = "auto", **kw) -> RenderResult:
-    """Render ``scene`` into ``camera`` with the renderer named ``renderer`` (kwargs as ``render``)."""
+    """Render ``scene`` into ``camera`` with the renderer named ``renderer`` (kwargs as ``render``;
+    ``antialiased`` defaults to the scene's own flag)."""
     fn = get_renderer(renderer)
+    kw.setdefault("antialiased", bool(getattr(scene, "antialiased", False)))
     return fn(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
               camera.viewmat, camera.K, camera.width, camera.height, **kw)

@@ -80,6 +80,8 @@ __all__ = [
     "ALPHA_MIN",
     "ALPHA_MAX",
     "T_MIN",
+    "NEAR_PLANE",
+    "FAR_PLANE",
 ]
 
 #: Tile edge in pixels (as the reference).
@@ -122,6 +124,12 @@ _C3_6 = -0.5900435899266435
  _R_QX, _R_QY, _R_QXY, _R_BX, _R_BY) = range(15)
 _NREC = 16  # padded to 64 bytes, one cache line
 _MAX_SIZE = 32767  # image sides, so a box side fits 15 bits
+#: The compositor's recurrence is used where the exponent stays above -_POW_SAFE over the box
+#: (exp(-700) is a normal double; below that it can underflow to 0).
+_POW_SAFE = 700.0
+#: Default clipping planes (view-space z, m): gsplat's ``near_plane`` and ``far_plane``.
+NEAR_PLANE = 0.01
+FAR_PLANE = 1e10
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,7 +272,7 @@ def eval_sh_numba(sh: np.ndarray, dirs: np.ndarray, degree: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True, parallel=True)
 def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height, near, far,
-                eps2d, rec, reci, depth, valid, nthreads, ctr):
+                eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr):
     n = means.shape[0]
     nchunks = (n + _GRAIN - 1) // _GRAIN
     r00, r01, r02, t0 = viewmat[0, 0], viewmat[0, 1], viewmat[0, 2], viewmat[0, 3]
@@ -354,12 +362,20 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
                 b10 = a10 * m00 + a11 * m10 + a12 * m20
                 b11 = a10 * m01 + a11 * m11 + a12 * m21
                 b12 = a10 * m02 + a11 * m12 + a12 * m22
-                cxx = b00 * b00 + b01 * b01 + b02 * b02 + eps2d
+                sxx = b00 * b00 + b01 * b01 + b02 * b02
                 cxy = b00 * b10 + b01 * b11 + b02 * b12
-                cyy = b10 * b10 + b11 * b11 + b12 * b12 + eps2d
+                syy = b10 * b10 + b11 * b11 + b12 * b12
+                cxx = sxx + eps2d
+                cyy = syy + eps2d
                 det = cxx * cyy - cxy * cxy
                 if not (det > 0.0):
                     continue
+                if antialiased:
+                    # gsplat "antialiased": opacity * sqrt(det(Sigma2d) / det(Sigma2d + eps2d I))
+                    op = op * math.sqrt(max(0.0, (sxx * syy - cxy * cxy) / max(det, 1e-10)))
+                    if not (op >= ALPHA_MIN):
+                        continue
+                    k2 = 2.0 * (math.log(op) - log_amin)
                 inv_det = 1.0 / det
                 rx = math.sqrt(k2 * cxx) + _BOX_MARGIN
                 ry = math.sqrt(k2 * cyy) + _BOX_MARGIN
@@ -544,6 +560,12 @@ def _bin_tiles(boxes, tiles_x, n_tiles, tile, nthreads, ctr):
 # ----------------------------------------------------------------------------------------------
 # 4. composite
 # ----------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _power(dx, dy, ca, cb, cc):
+    """The Gaussian's exponent ``-0.5 d^T conic d`` at the offset (dx, dy) from its centre."""
+    return -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+
+
 @njit(cache=True)
 def _composite_tile(t, tile_start, lists, srec, sreci, width, height, tiles_x, tile, bg,
                     out_rgb, out_alpha, out_depth):
@@ -579,21 +601,59 @@ def _composite_tile(t, tile_start, lists, srec, sreci, width, height, tiles_x, t
         cb = np.float64(srec[j, _R_CB])
         cc = np.float64(srec[j, _R_CC])
         op = np.float64(srec[j, _R_OP])
-        # exp(power) over the box by second-order recurrences along x and y (the exponent is
-        # quadratic): 3 exps per Gaussian and tile, 2 products per pixel. The 0.3 px^2 dilation
-        # bounds ca, cc <= 1/0.3, so power >= -450 anywhere in a 16 px tile box: no underflow.
         dx0 = gx0 + 0.5 - u
         dy0 = gy0 + 0.5 - v
+        dx1 = gx1 + 0.5 - u
+        dy1 = gy1 + 0.5 - v
+        # The exponent is measured from the Gaussian's centre, which can lie far outside this
+        # tile (a long thin Gaussian's box spans many tiles), so it can be below exp's range
+        # at one corner of the box while the Gaussian crosses the tile. The power is concave,
+        # so its minimum over the box is at a corner: if every corner is above -_POW_SAFE, every
+        # factor the recurrence below forms (pixel values, and the per-step ratios, whose
+        # exponent is the bounded gradient) is a normal double; otherwise exp per pixel.
+        pmin = min(min(_power(dx0, dy0, ca, cb, cc), _power(dx1, dy0, ca, cb, cc)),
+                   min(_power(dx0, dy1, ca, cb, cc), _power(dx1, dy1, ca, cb, cc)))
+        cr = np.float64(srec[j, _R_R])
+        cg = np.float64(srec[j, _R_G])
+        cbl = np.float64(srec[j, _R_B])
+        z = np.float64(srec[j, _R_Z])
+        if pmin < -_POW_SAFE:
+            for py in range(gy0, gy1 + 1):
+                r = py - y0
+                lv = live[r]
+                if (lv & boxspan) != 0:
+                    base = r * tw
+                    dy = py + 0.5 - v
+                    for lx in range(lx0, lx1 + 1):
+                        if ((lv >> lx) & 1) != 0:
+                            dx = x0 + lx + 0.5 - u
+                            alpha = min(ALPHA_MAX, op * math.exp(_power(dx, dy, ca, cb, cc)))
+                            if alpha >= ALPHA_MIN:
+                                p = base + lx
+                                t_old = trans[p]
+                                t_new = t_old * (1.0 - alpha)
+                                if t_new < T_MIN:
+                                    lv &= ~(np.int64(1) << lx)
+                                    remaining -= 1
+                                else:
+                                    w = alpha * t_old
+                                    acc[p, 0] += w * cr
+                                    acc[p, 1] += w * cg
+                                    acc[p, 2] += w * cbl
+                                    acc[p, 3] += w * z
+                                    trans[p] = t_new
+                    live[r] = lv
+            if remaining == 0:
+                break
+            continue
+        # exp(power) over the box by second-order recurrences along x and y (the exponent is
+        # quadratic): 3 exps per Gaussian and tile, 2 products per pixel.
         e_row = math.exp(-0.5 * (ca * dx0 * dx0 + cc * dy0 * dy0) - cb * dx0 * dy0)
         s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0)
         s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0)
         qx = np.float64(srec[j, _R_QX])
         qy = np.float64(srec[j, _R_QY])
         qxy = np.float64(srec[j, _R_QXY])
-        cr = np.float64(srec[j, _R_R])
-        cg = np.float64(srec[j, _R_G])
-        cbl = np.float64(srec[j, _R_B])
-        z = np.float64(srec[j, _R_Z])
         for py in range(gy0, gy1 + 1):
             r = py - y0
             lv = live[r]
@@ -718,9 +778,10 @@ def render(
     height: int,
     *,
     background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
-    near: float = 0.01,
-    far: float = 100.0,
+    near: float = NEAR_PLANE,
+    far: float = FAR_PLANE,
     sh_degree: int | None = None,
+    antialiased: bool = False,
 ) -> RenderResult:
     """Render 3D Gaussians into one pinhole camera on the CPU (numba, all cores).
 
@@ -735,10 +796,15 @@ def render(
         width: image width W, pixels (any size; need not be a multiple of 16).
         height: image height H, pixels.
         background: (3,) RGB composited behind the Gaussians as ``rgb + T * background``.
-        near: Gaussians whose view-space z is not in ``(near, far)`` are culled, m.
+        near: Gaussians whose view-space z is not in ``(near, far)`` are culled, m
+            (defaults: gsplat's 0.01 and 1e10).
         far: see ``near``, m.
         sh_degree: SH degree to evaluate (0..3, ``(sh_degree+1)^2 <= K``); default: the degree
             of ``sh``.
+        antialiased: gsplat's ``rasterize_mode="antialiased"`` (Mip-Splatting's compensation):
+            each opacity is multiplied by ``sqrt(det(S) / det(S + eps2d I))``, ``S`` the 2D
+            covariance before the 0.3 px^2 dilation, so the dilation does not add energy. Scenes
+            trained that way (spz flag ``antialiased``) need it.
 
     Returns:
         RenderResult with ``rgb`` (H, W, 3) float32, ``alpha`` (H, W) float32 (``1 - T``), and
@@ -767,7 +833,8 @@ def render(
     ctr = np.zeros(16, np.int64)  # the kernels' work counters (see "work sharing")
     if n:
         _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height,
-                    float(near), float(far), EPS2D, rec, reci, depth, valid, nthreads, ctr[0:1])
+                    float(near), float(far), EPS2D, bool(antialiased), rec, reci, depth, valid, nthreads,
+                    ctr[0:1])
     ids = np.flatnonzero(valid).astype(np.int32)
     # depths are > near > 0, so their IEEE bits sort like the values
     order = _radix_argsort_u32(depth[ids].view(np.uint32), nthreads, ctr[1:9])
@@ -782,7 +849,14 @@ def render(
 def render_scene(scene: "GaussianScene", camera: "Camera", **kw) -> RenderResult:
     """Render a :class:`~fte.scene.gaussians.GaussianScene` into a :class:`~fte.scene.cameras.Camera`.
 
-    Keyword arguments go to :func:`render` (``background``, ``near``, ``far``, ``sh_degree``).
+    Keyword arguments go to :func:`render` (``background``, ``near``, ``far``, ``sh_degree``,
+    ``antialiased``; the latter defaults to the scene's own ``antialiased`` flag).
     """
+    kw.setdefault("antialiased", scene_antialiased(scene))
     return render(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
                   camera.viewmat, camera.K, camera.width, camera.height, **kw)
+
+
+def scene_antialiased(scene) -> bool:
+    """Whether ``scene`` was trained with antialiasing (its ``antialiased`` flag; False if absent)."""
+    return bool(getattr(scene, "antialiased", False))

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 from ...errors import FteError
-from .cpu import EPS2D, TILE_SIZE, RenderResult, _check_args
+from .cpu import EPS2D, FAR_PLANE, NEAR_PLANE, TILE_SIZE, RenderResult, _check_args, scene_antialiased
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..cameras import Camera
@@ -59,9 +59,10 @@ def to_gsplat_args(
     height: int,
     *,
     background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
-    near: float = 0.01,
-    far: float = 100.0,
+    near: float = NEAR_PLANE,
+    far: float = FAR_PLANE,
     sh_degree: int | None = None,
+    antialiased: bool = False,
     torch_module: Any = None,
     device: str = "cuda",
 ) -> dict[str, Any]:
@@ -77,7 +78,8 @@ def to_gsplat_args(
     ``colors [N,K,3]`` (SH coefficients), ``viewmats [1,4,4]``, ``Ks [1,3,3]``, ``width``,
     ``height``, ``near_plane``, ``far_plane``, ``radius_clip=0.0``, ``eps2d=0.3``, ``sh_degree``,
     ``packed=False``, ``tile_size=16``, ``backgrounds [1,3]``, ``render_mode="RGB+ED"``,
-    ``rasterize_mode="classic"``, ``camera_model="pinhole"``.
+    ``rasterize_mode`` (``"antialiased"`` if ``antialiased`` else ``"classic"``),
+    ``camera_model="pinhole"``.
     """
     (means, quats, scales, opacities, sh, deg, viewmat, K, width, height, bg) = _check_args(
         means, quats_wxyz, scales, opacities, sh, viewmat, K, width, height, background, near, far,
@@ -106,7 +108,7 @@ def to_gsplat_args(
         "packed": False,
         "tile_size": TILE_SIZE,
         "render_mode": "RGB+ED",
-        "rasterize_mode": "classic",
+        "rasterize_mode": "antialiased" if antialiased else "classic",
         "camera_model": "pinhole",
     }
 
@@ -123,9 +125,10 @@ def render(
     height: int,
     *,
     background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
-    near: float = 0.01,
-    far: float = 100.0,
+    near: float = NEAR_PLANE,
+    far: float = FAR_PLANE,
     sh_degree: int | None = None,
+    antialiased: bool = False,
     device: str = "cuda",
 ) -> RenderResult:
     """Render with ``gsplat.rasterization()`` on a CUDA device; same arguments and result as
@@ -141,7 +144,7 @@ def render(
     from gsplat import rasterization
 
     kw = to_gsplat_args(means, quats_wxyz, scales, opacities, sh, viewmat, K, width, height,
-                        background=background, near=near, far=far, sh_degree=sh_degree,
+                        background=background, near=near, far=far, sh_degree=sh_degree, antialiased=antialiased,
                         torch_module=torch, device=device)
     with torch.no_grad():
         colors, alphas, _meta = rasterization(**kw)
@@ -154,6 +157,8 @@ def render(
 
 
 def render_scene(scene: "GaussianScene", camera: "Camera", **kw) -> RenderResult:
-    """:func:`render` of a :class:`GaussianScene` into a :class:`Camera` (kwargs as :func:`render`)."""
+    """:func:`render` of a :class:`GaussianScene` into a :class:`Camera` (kwargs as :func:`render`;
+    ``antialiased`` defaults to the scene's flag)."""
+    kw.setdefault("antialiased", scene_antialiased(scene))
     return render(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
                   camera.viewmat, camera.K, camera.width, camera.height, **kw)
