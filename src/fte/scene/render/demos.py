@@ -94,8 +94,8 @@ class DemoRenderer:
         Overrides ``cfg.render.renderer``.
     """
 
-    def __init__(self, cfg: TaskConfig, scene, renderer: str | None = None):
-        from . import get_renderer
+    def __init__(self, cfg: TaskConfig, scene, renderer: str | None = None, incremental: bool = True):
+        from . import get_renderer, render_cpu
 
         if not cfg.cameras:
             raise FteError(f"{cfg.name}: rendering needs at least one entry in 'cameras'")
@@ -114,6 +114,17 @@ class DemoRenderer:
         self.background = np.asarray(cfg.render.background, dtype=np.float32)
         self.sh_degree = max(self.static.sh_degree, *(o.gaussians.sh_degree for o in self.movable.values()),
                              self.gripper.body.sh_degree)
+        self.antialiased = (self.static.antialiased or self.gripper.body.antialiased
+                            or any(o.gaussians.antialiased for o in self.movable.values()))
+        # CPU: frames reuse the static scene's projection and unchanged tiles (same images; see
+        # fte.scene.render.incremental). ``incremental=False`` renders every frame in full.
+        self._inc = None
+        if incremental and self.render_fn is render_cpu:
+            from .incremental import IncrementalRenderer
+
+            self._inc = IncrementalRenderer(self.static, sh_degree=self.sh_degree, background=self.background,
+                                            antialiased=self.antialiased)
+            self._placed: dict = {}
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -149,13 +160,36 @@ class DemoRenderer:
             out.append(np.asarray(vm, dtype=np.float64))
         return out
 
+    def frame_parts(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray]) -> list:
+        """The moving parts of a frame (objects, then the gripper) as keyed
+        :class:`~fte.scene.render.incremental.Part`; a part placed as in the last frame is reused."""
+        from .incremental import Part
+
+        parts = []
+        for nm, o in self.movable.items():
+            p = np.asarray(object_poses.get(nm, o.pose), dtype=np.float64)
+            key = (nm, p.tobytes())
+            if self._placed.get(nm, (None,))[0] != key:
+                self._placed[nm] = (key, transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
+            parts.append(Part(*self._placed[nm]))
+        key = ("gripper", np.asarray(ee_pose, dtype=np.float64).tobytes(), float(gripper))
+        parts.append(Part(key, self.gripper.at(ee_pose, gripper)))
+        return parts
+
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
         """One frame from every camera: list of (H, W, 3) uint8."""
+        vms = self.viewmats(ee_pose, perturbation, jitter_rng)
+        if self._inc is not None:
+            parts = self.frame_parts(ee_pose, gripper, object_poses)
+            return [self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
+                                     reuse=not (wr or cc.jitter is not None)).rgb_uint8
+                    for i, (cam, vm, wr, cc) in enumerate(zip(self.rig.cameras, vms, self.rig.wrist, self.rig.configs))]
         sc = self.frame_scene(ee_pose, gripper, object_poses)
         imgs = []
-        for cam, vm in zip(self.rig.cameras, self.viewmats(ee_pose, perturbation, jitter_rng)):
+        for cam, vm in zip(self.rig.cameras, vms):
             r = self.render_fn(sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, vm, cam.K, cam.width,
-                               cam.height, background=self.background, sh_degree=self.sh_degree)
+                               cam.height, background=self.background, sh_degree=self.sh_degree,
+                               antialiased=self.antialiased)
             imgs.append(r.rgb_uint8 if hasattr(r, "rgb_uint8") else np.clip(np.asarray(r.rgb) * 255 + 0.5, 0, 255).astype(np.uint8))
         return imgs
 

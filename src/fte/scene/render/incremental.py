@@ -1,0 +1,374 @@
+"""Render many frames of one scene in which only a few rigid parts move, reusing work (exact).
+
+A demo's frames show the same static Gaussians (table, background, fixed objects) every frame,
+plus a few *parts* that may move: the movable objects and the gripper. :class:`IncrementalRenderer`
+gives, frame by frame, the image the CPU renderer (:func:`fte.scene.render.cpu.render`) gives
+for ``concat([static] + parts)``, bit for bit, doing less work:
+
+* **No full-scene copy per frame.** The static scene is converted (float32, SH padded) once; the
+  parts are projected on their own.
+* **Static cameras** (``reuse=True``): the static Gaussians are projected, depth-sorted and binned
+  into tiles once per camera pose and kept. Each frame only the parts are projected, sorted and
+  binned; a tile is composited again only if a part whose *key* changed since the cached frame
+  touches it now or touched it then (a part with an unchanged key has the same Gaussians, so the
+  same records). Every other tile keeps its cached pixels. A recomposited tile's list is the merge
+  of its static and part lists by (depth, index in the concatenated scene): the order of the full
+  render's stable sort, so the result is the full render's.
+* **Moving cameras** (``reuse=False``, e.g. a wrist camera): nothing of the previous frame is
+  valid; the frame is rendered by the full pipeline over the static Gaussians and the parts,
+  projected into one record buffer (same indices as the concatenated scene, so the same sort), with
+  no concatenation of the scene and the projection's early frustum test.
+
+Part keys are any hashable values with "equal keys => identical Gaussians" (e.g. the bytes of the
+part's pose); the caller chooses them (:mod:`fte.scene.render.demos` uses object poses and the
+gripper's pose and opening).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Hashable, Sequence
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from ...errors import input_error
+from ..gaussians import GaussianScene
+from .cpu import (
+    EPS2D,
+    FAR_PLANE,
+    NEAR_PLANE,
+    TILE_SIZE,
+    RenderResult,
+    _R_Z,
+    _NREC,
+    _MAX_SIZE,
+    _bin_tiles,
+    _composite,
+    _composite_tile,
+    _fetch_add,
+    _gather_sorted,
+    _preprocess,
+    _radix_argsort_u32,
+)
+
+__all__ = ["Part", "IncrementalRenderer"]
+
+#: Parts beyond this many share the last change bit (still exact, only less selective).
+_MAX_BITS = 62
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    """One rigid moving part of a frame.
+
+    Attributes
+    ----------
+    key : hashable
+        Equal keys mean identical Gaussians (e.g. the pose the part was placed at).
+    scene : GaussianScene
+        The part's Gaussians in the world frame, at this frame's pose.
+    """
+
+    key: Hashable
+    scene: GaussianScene
+
+
+@dataclass(eq=False)
+class _StaticView:
+    """The static scene projected, sorted and binned for one camera pose, and the last frame."""
+
+    viewmat: np.ndarray
+    K: np.ndarray
+    width: int
+    height: int
+    m_s: int  # visible static Gaussians
+    srec_all: np.ndarray  # (m_s + capacity, NREC) int32: static sorted records, then the parts'
+    ts_s: np.ndarray
+    lists_s: np.ndarray
+    rgb: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+    keys: tuple | None = None
+    mask: np.ndarray | None = None  # (n_tiles,) int64: change bits of the parts in each tile
+
+
+# ----------------------------------------------------------------------------------------------
+# kernels
+# ----------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, changed, all_dirty):
+    """The tiles to composite again and their merged (depth, index) lists.
+
+    ``bits_d`` (m_d,) int64: the change bit of each depth-sorted part record. Returns the tiles'
+    bit masks this frame, the dirty tiles, and (tile_start (n_tiles + 1,), lists) over
+    ``srec`` (static records at 0..m_s, part records after), empty for clean tiles.
+    """
+    n_tiles = ts_s.shape[0] - 1
+    cur = np.zeros(n_tiles, np.int64)
+    for t in range(n_tiles):
+        m = np.int64(0)
+        for k in range(ts_d[t], ts_d[t + 1]):
+            m |= bits_d[lists_d[k]]
+        cur[t] = m
+    dirty = np.empty(n_tiles, np.int64)
+    nd = 0
+    for t in range(n_tiles):
+        if all_dirty or ((cur[t] | prev_mask[t]) & changed) != 0:
+            dirty[nd] = t
+            nd += 1
+    tile_start = np.zeros(n_tiles + 1, np.int64)
+    for i in range(nd):
+        t = dirty[i]
+        tile_start[t + 1] = (ts_s[t + 1] - ts_s[t]) + (ts_d[t + 1] - ts_d[t])
+    for t in range(n_tiles):
+        tile_start[t + 1] += tile_start[t]
+    lists = np.empty(tile_start[n_tiles], np.int32)
+    for i in range(nd):
+        t = dirty[i]
+        a, ae = ts_s[t], ts_s[t + 1]
+        b, be = ts_d[t], ts_d[t + 1]
+        o = tile_start[t]
+        while a < ae and b < be:
+            ja = lists_s[a]
+            jb = lists_d[b] + m_s
+            # ties: the static Gaussian comes first (it precedes the parts in the scene)
+            if srec[ja, _R_Z] <= srec[jb, _R_Z]:
+                lists[o] = ja
+                a += 1
+            else:
+                lists[o] = jb
+                b += 1
+            o += 1
+        while a < ae:
+            lists[o] = lists_s[a]
+            a += 1
+            o += 1
+        while b < be:
+            lists[o] = lists_d[b] + m_s
+            b += 1
+            o += 1
+    return cur, dirty[:nd], tile_start, lists
+
+
+@njit(cache=True, parallel=True)
+def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, tile, bg,
+                    out_rgb, out_alpha, out_depth, nthreads, ctr):
+    """:func:`fte.scene.render.cpu._composite` over the listed tiles only."""
+    n = tiles.shape[0]
+    cost = np.empty(n, np.int64)
+    for i in range(n):
+        t = tiles[i]
+        cost[i] = tile_start[t + 1] - tile_start[t]
+    order = np.argsort(-cost, kind="mergesort")
+    for _w in prange(max(1, min(nthreads, n))):
+        while True:
+            i = _fetch_add(ctr, 0, 1)
+            if i >= n:
+                break
+            _composite_tile(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
+                            tile, bg, out_rgb, out_alpha, out_depth)
+
+
+# ----------------------------------------------------------------------------------------------
+# the renderer
+# ----------------------------------------------------------------------------------------------
+def _f32(a):
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+class IncrementalRenderer:
+    """Frames of ``static`` plus moving parts, equal to the CPU renderer's full render.
+
+    Parameters
+    ----------
+    static : GaussianScene
+        The Gaussians that never move (world frame). In the scene a frame stands for, they come
+        first, then the parts in the order given to :meth:`render`.
+    sh_degree : int, optional
+        SH degree evaluated (as ``render(sh_degree=...)``); default: ``static``'s. Parts with
+        fewer coefficients are padded with zeros, as ``GaussianScene.concat`` does.
+    background : (3,) RGB behind the Gaussians.
+    near, far : float
+        Clipping planes, m (defaults as :func:`fte.scene.render.cpu.render`).
+    antialiased : bool
+        gsplat's antialiased mode (see :func:`fte.scene.render.cpu.render`).
+
+    Notes
+    -----
+    Each camera (``camera``, any hashable) keeps its own cache: one static projection and the
+    last frame's tiles, about ``64 * visible static Gaussians`` bytes plus three images.
+    """
+
+    def __init__(self, static: GaussianScene, *, sh_degree: int | None = None,
+                 background: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0), near: float = NEAR_PLANE,
+                 far: float = FAR_PLANE, antialiased: bool = False):
+        deg = static.sh_degree if sh_degree is None else int(sh_degree)
+        if not 0 <= deg <= 3:
+            raise input_error("IncrementalRenderer", "sh_degree", f"expected 0..3, got {sh_degree}")
+        if not (0.0 < near < far):
+            raise input_error("IncrementalRenderer", "near/far", f"expected 0 < near < far, got {near}, {far}")
+        self.sh_degree = deg
+        self.k_sh = max((deg + 1) ** 2, static.sh.shape[1])
+        self.background = np.asarray(background, dtype=np.float64).reshape(3)
+        self.near, self.far, self.antialiased = float(near), float(far), bool(antialiased)
+        self._static = self._arrays([static])
+        self.n_static = static.n
+        self._views: dict = {}
+        self._parts_keys: tuple | None = None
+        self._parts_arrays = None
+
+    # -- data ------------------------------------------------------------------------------
+    def _arrays(self, scenes: Sequence[GaussianScene]):
+        """(means, quats, scales, opacities, sh padded to k_sh) float32 of the joined scenes."""
+        if not scenes:
+            z = np.zeros
+            return (z((0, 3), np.float32), z((0, 4), np.float32), z((0, 3), np.float32), z(0, np.float32),
+                    z((0, self.k_sh, 3), np.float32))
+        sh = [np.pad(np.asarray(s.sh, np.float32), ((0, 0), (0, self.k_sh - s.sh.shape[1]), (0, 0))) for s in scenes]
+        return (_f32(np.concatenate([s.means for s in scenes])), _f32(np.concatenate([s.quats_wxyz for s in scenes])),
+                _f32(np.concatenate([s.scales for s in scenes])), _f32(np.concatenate([s.opacities for s in scenes])),
+                _f32(np.concatenate(sh)))
+
+    def _parts(self, parts: Sequence[Part]):
+        keys = tuple(p.key for p in parts)
+        if keys != self._parts_keys:  # shared by every camera of a frame
+            arrays = self._arrays([p.scene for p in parts])
+            bits = np.concatenate([np.full(p.scene.n, np.int64(1) << min(i, _MAX_BITS), np.int64)
+                                   for i, p in enumerate(parts)]) if parts else np.zeros(0, np.int64)
+            self._parts_arrays, self._parts_bits, self._parts_keys = arrays, bits, keys
+        return self._parts_arrays, self._parts_bits, keys
+
+    def _project(self, arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr):
+        means, quats, scales, opac, sh = arrays
+        if len(means):
+            _preprocess(means, quats, scales, opac, sh, self.sh_degree, viewmat, K, width, height,
+                        self.near, self.far, EPS2D, self.antialiased, rec, reci, depth, valid,
+                        numba.get_num_threads(), ctr)
+
+    def _sorted(self, arrays, viewmat, K, width, height):
+        """Project, depth-sort and gather: (ids (m,), sorted records (m, NREC) int32, boxes (m, 2))."""
+        n = len(arrays[0])
+        rec = np.empty((n, _NREC), np.float32)
+        reci = rec.view(np.int32)
+        depth = np.empty(n, np.float32)
+        valid = np.zeros(n, np.bool_)
+        ctr = np.zeros(16, np.int64)
+        nt = numba.get_num_threads()
+        self._project(arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr[0:1])
+        ids = np.flatnonzero(valid).astype(np.int32)
+        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
+        return ids[order], sreci, boxes
+
+    # -- rendering -------------------------------------------------------------------------
+    def render(self, camera: Hashable, viewmat: np.ndarray, K: np.ndarray, width: int, height: int,
+               parts: Sequence[Part] = (), *, reuse: bool = True) -> RenderResult:
+        """One frame: the static scene and ``parts`` seen by a pinhole camera.
+
+        Parameters
+        ----------
+        camera : hashable
+            Which camera (each keeps its own cache).
+        viewmat : (4, 4) world-to-camera, OpenCV axes.
+        K : (3, 3) intrinsics, pixels.
+        width, height : int, pixels.
+        parts : sequence of Part
+            The moving parts of this frame, in scene order.
+        reuse : bool
+            Keep and reuse the static projection and the last frame for this camera (for a camera
+            that stays put across frames). ``False`` for a camera that moves every frame.
+
+        Returns
+        -------
+        RenderResult
+            Equal to ``render(concat([static, *parts]), ...)`` of :mod:`fte.scene.render.cpu`.
+        """
+        viewmat = np.ascontiguousarray(viewmat, dtype=np.float64)
+        K = np.ascontiguousarray(K, dtype=np.float64)
+        width, height = int(width), int(height)
+        if viewmat.shape != (4, 4) or K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise input_error("IncrementalRenderer.render", "viewmat/K", "expected (4, 4) and (3, 3) with fx, fy > 0")
+        if not (0 < width <= _MAX_SIZE and 0 < height <= _MAX_SIZE):
+            raise input_error("IncrementalRenderer.render", "width/height", f"expected 1..{_MAX_SIZE}, got {width}x{height}")
+        arrays, bits, keys = self._parts(parts)
+        if not reuse:
+            self._views.pop(camera, None)
+            return self._render_full(arrays, viewmat, K, width, height)
+        view = self._views.get(camera)
+        if view is None or not (np.array_equal(view.viewmat, viewmat) and np.array_equal(view.K, K)
+                                and view.width == width and view.height == height):
+            view = self._views[camera] = self._static_view(viewmat, K, width, height)
+        return self._render_cached(view, arrays, bits, keys)
+
+    def _render_full(self, arrays, viewmat, K, width, height) -> RenderResult:
+        """The full pipeline over static + parts in one record buffer (the concatenated scene's
+        indices), without concatenating the scene."""
+        n_s, n_d = self.n_static, len(arrays[0])
+        n = n_s + n_d
+        tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+        n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
+        rec = np.empty((n, _NREC), np.float32)
+        reci = rec.view(np.int32)
+        depth = np.empty(n, np.float32)
+        valid = np.zeros(n, np.bool_)
+        ctr = np.zeros(16, np.int64)
+        nt = numba.get_num_threads()
+        self._project(self._static, viewmat, K, width, height, rec[:n_s], reci[:n_s], depth[:n_s], valid[:n_s],
+                      ctr[0:1])
+        self._project(arrays, viewmat, K, width, height, rec[n_s:], reci[n_s:], depth[n_s:], valid[n_s:],
+                      ctr[13:14])
+        ids = np.flatnonzero(valid).astype(np.int32)
+        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
+        tile_start, lists = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, nt, ctr[10:12])
+        rgb = np.empty((height, width, 3), np.float32)
+        alpha = np.empty((height, width), np.float32)
+        dimg = np.empty((height, width), np.float32)
+        _composite(tile_start, lists, sreci.view(np.float32), sreci, width, height, tiles_x, n_tiles, TILE_SIZE,
+                   self.background, rgb, alpha, dimg, nt, ctr[12:13])
+        return RenderResult(rgb=rgb, alpha=alpha, depth=dimg)
+
+    def _static_view(self, viewmat, K, width, height) -> _StaticView:
+        tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+        n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
+        _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height)
+        ctr = np.zeros(2, np.int64)
+        ts_s, lists_s = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, numba.get_num_threads(), ctr)
+        return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
+                           srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
+                           rgb=np.empty((height, width, 3), np.float32),
+                           alpha=np.empty((height, width), np.float32),
+                           depth=np.empty((height, width), np.float32))
+
+    def _render_cached(self, view: _StaticView, arrays, bits, keys) -> RenderResult:
+        width, height = view.width, view.height
+        tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+        n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
+        nt = numba.get_num_threads()
+        ids_d, sreci_d, boxes_d = self._sorted(arrays, view.viewmat, view.K, width, height)
+        m_s, m_d = view.m_s, len(sreci_d)
+        if len(view.srec_all) < m_s + m_d:  # room for the parts' records after the static ones
+            grown = np.empty((m_s + max(m_d, 2 * (len(view.srec_all) - m_s)), _NREC), np.int32)
+            grown[:m_s] = view.srec_all[:m_s]
+            view.srec_all = grown
+        view.srec_all[m_s:m_s + m_d] = sreci_d
+        ctr = np.zeros(4, np.int64)
+        ts_d, lists_d = _bin_tiles(boxes_d, tiles_x, n_tiles, TILE_SIZE, nt, ctr[0:2])
+        first = view.keys is None or len(view.keys) != len(keys)
+        changed = np.int64(0)
+        if not first:
+            for i, (a, b) in enumerate(zip(view.keys, keys)):
+                if a != b:
+                    changed |= np.int64(1) << min(i, _MAX_BITS)
+        prev = view.mask if view.mask is not None else np.zeros(n_tiles, np.int64)
+        srec_all = view.srec_all
+        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, ts_d, lists_d, bits[ids_d], srec_all.view(np.float32),
+                                                    m_s, prev, changed, first)
+        if len(dirty):
+            _composite_some(dirty, tile_start, lists, srec_all.view(np.float32), srec_all, width, height, tiles_x,
+                            TILE_SIZE, self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
+        view.keys, view.mask = keys, cur
+        self.last_dirty = len(dirty) / n_tiles  # share of tiles composited (diagnostics)
+        return RenderResult(rgb=view.rgb.copy(), alpha=view.alpha.copy(), depth=view.depth.copy())
