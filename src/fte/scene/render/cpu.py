@@ -189,6 +189,8 @@ def _fetch_add(typingctx, arr, idx, val):
 # each taking chunks from an atomic counter (``ctr[slot]``, zeroed by the caller) until none is
 # left. Chunk ranges are fixed, so results do not depend on which thread ran which chunk.
 _GRAIN = 2048  # Gaussians per chunk in the per-Gaussian kernels
+_NO_MAP = np.zeros(0, np.int32)  # _preprocess: record slot = Gaussian index
+_NO_KEEP = np.zeros(0, np.bool_)  # _preprocess: every chunk
 
 
 # ----------------------------------------------------------------------------------------------
@@ -272,9 +274,14 @@ def eval_sh_numba(sh: np.ndarray, dirs: np.ndarray, degree: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True, parallel=True)
 def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height, near, far,
-                eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr):
+                eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr, outmap, keep, grain):
+    """Records of Gaussians ``k`` written to slot ``outmap[k]`` (``outmap`` empty: slot ``k``),
+    in chunks of ``grain``; chunk ``c`` is skipped (its slots left as they are, so ``valid``
+    must start False) where ``keep`` is not empty and ``keep[c]`` is False."""
     n = means.shape[0]
-    nchunks = (n + _GRAIN - 1) // _GRAIN
+    nchunks = (n + grain - 1) // grain
+    remap = outmap.shape[0] > 0
+    some = keep.shape[0] > 0
     r00, r01, r02, t0 = viewmat[0, 0], viewmat[0, 1], viewmat[0, 2], viewmat[0, 3]
     r10, r11, r12, t1 = viewmat[1, 0], viewmat[1, 1], viewmat[1, 2], viewmat[1, 3]
     r20, r21, r22, t2 = viewmat[2, 0], viewmat[2, 1], viewmat[2, 2], viewmat[2, 3]
@@ -295,15 +302,18 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
             c = _fetch_add(ctr, 0, 1)
             if c >= nchunks:
                 break
-            for i in range(c * _GRAIN, min(n, (c + 1) * _GRAIN)):
+            if some and not keep[c]:
+                continue
+            for k in range(c * grain, min(n, (c + 1) * grain)):
+                i = outmap[k] if remap else k
                 valid[i] = False
-                px, py, pz = np.float64(means[i, 0]), np.float64(means[i, 1]), np.float64(means[i, 2])
+                px, py, pz = np.float64(means[k, 0]), np.float64(means[k, 1]), np.float64(means[k, 2])
                 tx = r00 * px + r01 * py + r02 * pz + t0
                 ty = r10 * px + r11 * py + r12 * pz + t1
                 tz = r20 * px + r21 * py + r22 * pz + t2
                 if not (tz > near and tz < far):
                     continue
-                op = np.float64(opacities[i])
+                op = np.float64(opacities[k])
                 if not (op >= ALPHA_MIN):
                     continue
                 # opacity-aware extent: o exp(-q/2) >= 1/255  <=>  q <= k2 = 2 ln(255 o)
@@ -315,15 +325,15 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
                 yz = min(lim_y_pos, max(-lim_y_neg, ty * inv_z))
                 # cheap, conservative off-screen test before the covariance: the Jacobian row
                 # j_x = (fx/z, 0, -fx xz/z) gives Sigma2d_xx <= |j_x|^2 max(s)^2 (likewise y)
-                s0, s1, s2 = np.float64(scales[i, 0]), np.float64(scales[i, 1]), np.float64(scales[i, 2])
+                s0, s1, s2 = np.float64(scales[k, 0]), np.float64(scales[k, 1]), np.float64(scales[k, 2])
                 smax2 = max(s0 * s0, s1 * s1, s2 * s2)
                 rxb = math.sqrt(k2 * (smax2 * (fx * inv_z) * (fx * inv_z) * (1.0 + xz * xz) + eps2d)) + 2 * _BOX_MARGIN
                 ryb = math.sqrt(k2 * (smax2 * (fy * inv_z) * (fy * inv_z) * (1.0 + yz * yz) + eps2d)) + 2 * _BOX_MARGIN
                 if u + rxb - 0.5 < 0.0 or v + ryb - 0.5 < 0.0 or u - rxb - 0.5 > width - 1.0 or v - ryb - 0.5 > height - 1.0:
                     continue
                 # quaternion (w, x, y, z) -> rotation
-                qw, qx, qy, qz = (np.float64(quats[i, 0]), np.float64(quats[i, 1]),
-                                  np.float64(quats[i, 2]), np.float64(quats[i, 3]))
+                qw, qx, qy, qz = (np.float64(quats[k, 0]), np.float64(quats[k, 1]),
+                                  np.float64(quats[k, 2]), np.float64(quats[k, 3]))
                 qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                 if not (qn > 0.0):
                     continue
@@ -393,7 +403,7 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
                 dn = math.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn > 0.0:
                     dx, dy, dz = dx / dn, dy / dn, dz / dn
-                cr, cg, cb = _sh_rgb(sh, i, deg, dx, dy, dz)
+                cr, cg, cb = _sh_rgb(sh, k, deg, dx, dy, dz)
                 rec[i, _R_U] = u
                 rec[i, _R_V] = v
                 rec[i, _R_CA] = cyy * inv_det
@@ -834,7 +844,7 @@ def render(
     if n:
         _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height,
                     float(near), float(far), EPS2D, bool(antialiased), rec, reci, depth, valid, nthreads,
-                    ctr[0:1])
+                    ctr[0:1], _NO_MAP, _NO_KEEP, _GRAIN)
     ids = np.flatnonzero(valid).astype(np.int32)
     # depths are > near > 0, so their IEEE bits sort like the values
     order = _radix_argsort_u32(depth[ids].view(np.uint32), nthreads, ctr[1:9])

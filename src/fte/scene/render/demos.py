@@ -125,6 +125,7 @@ class DemoRenderer:
             self._inc = IncrementalRenderer(self.static, sh_degree=self.sh_degree, background=self.background,
                                             antialiased=self.antialiased)
             self._placed: dict = {}
+            self._grip_local: tuple = (None, None)
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -172,8 +173,13 @@ class DemoRenderer:
             if self._placed.get(nm, (None,))[0] != key:
                 self._placed[nm] = (key, transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
             parts.append(Part(*self._placed[nm]))
-        key = ("gripper", np.asarray(ee_pose, dtype=np.float64).tobytes(), float(gripper))
-        parts.append(Part(key, self.gripper.at(ee_pose, gripper)))
+        m = np.asarray(ee_pose, dtype=np.float64)
+        g = float(gripper)
+        if self._grip_local[0] != g:  # the fingers at this opening
+            self._grip_local = (g, self.gripper.local(g))
+        # as GripperModel.at (without its labels, which do not render)
+        grip = transform_scene(self._grip_local[1], Sim3(1.0, m[:3, :3], m[:3, 3]))
+        parts.append(Part(("gripper", m.tobytes(), g), grip))
         return parts
 
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None) -> list[np.ndarray]:

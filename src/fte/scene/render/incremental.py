@@ -41,9 +41,15 @@ from .cpu import (
     NEAR_PLANE,
     TILE_SIZE,
     RenderResult,
+    _BOX_MARGIN,
+    _FOV_CLAMP_EXTRA,
+    _GRAIN,
+    _NO_KEEP,
+    _NO_MAP,
     _R_Z,
     _NREC,
     _MAX_SIZE,
+    ALPHA_MIN,
     _bin_tiles,
     _composite,
     _composite_tile,
@@ -57,6 +63,72 @@ __all__ = ["Part", "IncrementalRenderer"]
 
 #: Parts beyond this many share the last change bit (still exact, only less selective).
 _MAX_BITS = 62
+#: Static Gaussians per frustum-culling block (consecutive in a Morton order of the centres).
+CULL_GRAIN = 256
+
+
+def _morton_order(means: np.ndarray) -> np.ndarray:
+    """A stable order of points along a 3D Morton (Z-order) curve over their bounding box (10 bits
+    per axis), so consecutive points are near each other."""
+    if len(means) == 0:
+        return np.zeros(0, np.int64)
+    m = np.asarray(means, np.float64)
+    lo, hi = m.min(0), m.max(0)
+    q = np.clip(((m - lo) / np.maximum(hi - lo, 1e-12) * 1023.0).astype(np.int64), 0, 1023)
+    code = np.zeros(len(m), np.int64)
+    for b in range(10):
+        for a in range(3):
+            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    return np.argsort(code, kind="stable")
+
+
+@dataclass(frozen=True, eq=False)
+class _Blocks:
+    """Bounds of consecutive runs of ``grain`` Gaussians: centre (B, 3), radius of the centres
+    (B,), largest scale (B,) and opacity (B,)."""
+
+    centre: np.ndarray
+    radius: np.ndarray
+    smax: np.ndarray
+    opmax: np.ndarray
+
+    @staticmethod
+    def of(means, scales, opacities, grain: int) -> "_Blocks":
+        n = len(means)
+        starts = np.arange(0, n, grain)
+        m = np.asarray(means, np.float64)
+        lo = np.minimum.reduceat(m, starts, axis=0)
+        hi = np.maximum.reduceat(m, starts, axis=0)
+        c = 0.5 * (lo + hi)
+        d = np.linalg.norm(m - np.repeat(c, np.diff(np.r_[starts, n]), axis=0), axis=1)
+        return _Blocks(c, np.maximum.reduceat(d, starts), np.maximum.reduceat(np.asarray(scales, np.float64).max(1), starts),
+                       np.maximum.reduceat(np.asarray(opacities, np.float64), starts))
+
+    def keep(self, viewmat, K, width, height, near, far, eps2d) -> np.ndarray:
+        """(B,) bool: False only for blocks of which no Gaussian can pass the projection's
+        cheap tests (depth in (near, far), opacity-aware box overlapping the image).
+
+        Each test of ``_preprocess`` implies a half-space on the Gaussian's view-space centre
+        ``t`` (the box half-width is at most ``fx a / t_z + b``, ``a = s sqrt(k2 (1 + xz_lim^2))``,
+        ``b = sqrt(k2 eps2d) + margins``, multiplied through by ``t_z > 0``); a block is dropped
+        when its ball of centres lies outside one of them."""
+        if len(self.radius) == 0:
+            return np.zeros(0, np.bool_)
+        r, tv = viewmat[:3, :3], viewmat[:3, 3]
+        t = self.centre @ r.T + tv
+        rad = self.radius * (1 + 1e-6) + 1e-6
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        lim_x = max((width - cx) / fx, cx / fx) + _FOV_CLAMP_EXTRA * 0.5 * width / fx
+        lim_y = max((height - cy) / fy, cy / fy) + _FOV_CLAMP_EXTRA * 0.5 * height / fy
+        k2 = 2.0 * np.log(np.maximum(self.opmax, ALPHA_MIN) / ALPHA_MIN)
+        ax = self.smax * np.sqrt(k2 * (1.0 + lim_x * lim_x)) * (1 + 1e-6)
+        ay = self.smax * np.sqrt(k2 * (1.0 + lim_y * lim_y)) * (1 + 1e-6)
+        b = np.sqrt(k2 * eps2d) + 2 * _BOX_MARGIN + 1e-3
+        ok = (t[:, 2] + rad > near) & (t[:, 2] - rad < far)
+        for nx, ny, nz, a, f in ((fx, 0.0, cx + b - 0.5, ax, fx), (-fx, 0.0, width - 0.5 + b - cx, ax, fx),
+                                 (0.0, fy, cy + b - 0.5, ay, fy), (0.0, -fy, height - 0.5 + b - cy, ay, fy)):
+            ok &= nx * t[:, 0] + ny * t[:, 1] + nz * t[:, 2] + rad * np.sqrt(nx * nx + ny * ny + nz * nz) + f * a >= 0
+        return ok
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,9 +285,15 @@ class IncrementalRenderer:
         self.k_sh = max((deg + 1) ** 2, static.sh.shape[1])
         self.background = np.asarray(background, dtype=np.float64).reshape(3)
         self.near, self.far, self.antialiased = float(near), float(far), bool(antialiased)
-        self._static = self._arrays([static])
+        # the static Gaussians in a Morton order, in blocks that the projection can skip whole;
+        # their records still go to their own index (outmap), so sorting and ties are unchanged
+        perm = _morton_order(static.means)
+        self._perm = perm.astype(np.int32)
+        self._static = tuple(np.ascontiguousarray(a[perm]) for a in self._arrays([static]))
+        self._blocks = _Blocks.of(self._static[0], self._static[2], self._static[3], CULL_GRAIN)
         self.n_static = static.n
         self._views: dict = {}
+        self._buf = None
         self._parts_keys: tuple | None = None
         self._parts_arrays = None
 
@@ -241,11 +319,19 @@ class IncrementalRenderer:
         return self._parts_arrays, self._parts_bits, keys
 
     def _project(self, arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr):
+        """Records of ``arrays`` (the static scene: frustum-culled by blocks, into the original
+        slots; ``valid`` must be False on entry)."""
         means, quats, scales, opac, sh = arrays
-        if len(means):
-            _preprocess(means, quats, scales, opac, sh, self.sh_degree, viewmat, K, width, height,
-                        self.near, self.far, EPS2D, self.antialiased, rec, reci, depth, valid,
-                        numba.get_num_threads(), ctr)
+        if not len(means):
+            return
+        if arrays is self._static:
+            outmap, grain = self._perm, CULL_GRAIN
+            keep = self._blocks.keep(viewmat, K, width, height, self.near, self.far, EPS2D)
+        else:
+            outmap, keep, grain = _NO_MAP, _NO_KEEP, _GRAIN
+        _preprocess(means, quats, scales, opac, sh, self.sh_degree, viewmat, K, width, height,
+                    self.near, self.far, EPS2D, self.antialiased, rec, reci, depth, valid,
+                    numba.get_num_threads(), ctr, outmap, keep, grain)
 
     def _sorted(self, arrays, viewmat, K, width, height):
         """Project, depth-sort and gather: (ids (m,), sorted records (m, NREC) int32, boxes (m, 2))."""
@@ -309,10 +395,11 @@ class IncrementalRenderer:
         n = n_s + n_d
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
-        rec = np.empty((n, _NREC), np.float32)
+        if self._buf is None or len(self._buf[0]) < n:  # kept across frames (only valid slots are read)
+            self._buf = (np.empty((n, _NREC), np.float32), np.empty(n, np.float32), np.empty(n, np.bool_))
+        rec, depth, valid = self._buf[0][:n], self._buf[1][:n], self._buf[2][:n]
         reci = rec.view(np.int32)
-        depth = np.empty(n, np.float32)
-        valid = np.zeros(n, np.bool_)
+        valid[:] = False
         ctr = np.zeros(16, np.int64)
         nt = numba.get_num_threads()
         self._project(self._static, viewmat, K, width, height, rec[:n_s], reci[:n_s], depth[:n_s], valid[:n_s],

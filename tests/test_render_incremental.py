@@ -1,0 +1,187 @@
+"""Incremental demo rendering (fte.scene.render.incremental) equals the full render.
+
+The reference is the CPU renderer itself run on the concatenated scene of every frame (the path
+every demo took before); the incremental renderer must give the same images. It is checked on
+random scenes built to hit the corner cases (parts that stop, move, leave the view, ties in depth
+with static Gaussians, long Gaussians outside the view reaching in, which the block culling must
+keep) and on whole demos of the built-in examples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fte.scene.cameras import Camera
+from fte.scene.gaussians import GaussianScene
+from fte.scene.render.cpu import render
+from fte.scene.render.incremental import IncrementalRenderer, Part
+from fte.scene.transform import Sim3, transform_scene
+
+
+def _random(rng, n, centre, spread, scale=(0.005, 0.05), degree=1):
+    q = rng.normal(size=(n, 4))
+    sh = rng.normal(0, 0.5, (n, (degree + 1) ** 2, 3))
+    return GaussianScene(
+        means=(np.asarray(centre) + rng.uniform(-spread, spread, (n, 3))).astype(np.float32),
+        quats_wxyz=(q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32),
+        scales=np.exp(rng.uniform(np.log(scale[0]), np.log(scale[1]), (n, 3))).astype(np.float32),
+        opacities=rng.uniform(0.05, 1.0, n).astype(np.float32), sh=sh.astype(np.float32))
+
+
+def _scenes(seed=0):
+    rng = np.random.default_rng(seed)
+    static = [_random(rng, 3000, (0, 0, 0), 0.5)]
+    # long thin Gaussians centred outside the view, reaching into it (culling must keep them)
+    far = _random(rng, 60, (0, 0, 0), 0.2)
+    ang = rng.uniform(0, 2 * np.pi, 60)
+    far = GaussianScene(means=(np.c_[1.6 * np.cos(ang), 1.6 * np.sin(ang), rng.uniform(-0.3, 0.3, 60)]).astype(np.float32),
+                        quats_wxyz=far.quats_wxyz, scales=np.c_[np.full(60, 0.6), np.full((60, 2), 0.01)].astype(np.float32),
+                        opacities=far.opacities, sh=far.sh)
+    static.append(far)
+    static = GaussianScene.concat(static)
+    box = _random(rng, 300, (0, 0, 0), 0.06, degree=2)
+    grip = _random(rng, 200, (0, 0, 0), 0.04, degree=0)
+    # a part Gaussian at exactly the depth of a static one, over it: ties must keep scene order
+    return static, box, grip
+
+
+def _frames(n=8):
+    out = []
+    for k in range(n):
+        box_pose = np.eye(4)
+        if 2 <= k <= 5:  # still, then pushed, then still again
+            box_pose[:3, :3] = Rotation.from_euler("z", 20 * (k - 1), degrees=True).as_matrix()
+            box_pose[:3, 3] = (0.05 * (k - 1), 0.02, 0.1)
+        elif k > 5:
+            box_pose[:3, 3] = (0.2, 0.02, 0.1)
+        g = np.eye(4)
+        g[:3, :3] = Rotation.from_euler("xyz", [10 * k, 5, -7 * k], degrees=True).as_matrix()
+        g[:3, 3] = (-0.3 + 0.12 * k, 0.1 * np.sin(k), 0.25) if k < 7 else (3.0, 0.0, 0.25)  # last: out of view
+        out.append((box_pose, g))
+    return out
+
+
+def _full(static, parts, cam, deg, bg, **kw):
+    sc = GaussianScene.concat([static] + parts)
+    return render(sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, cam.viewmat, cam.K, cam.width, cam.height,
+                  background=bg, sh_degree=deg, **kw)
+
+
+@pytest.mark.parametrize("antialiased", [False, True])
+def test_incremental_equals_full_render_static_and_moving_cameras(antialiased):
+    static, box, grip = _scenes()
+    bg = (0.1, 0.2, 0.3)
+    inc = IncrementalRenderer(static, sh_degree=2, background=bg, antialiased=antialiased)
+    front = Camera.look_at((1.2, -0.8, 0.9), (0, 0, 0), up=(0, 0, 1), width=72, height=56, fov_y=np.deg2rad(55))
+    for k, (box_pose, g) in enumerate(_frames()):
+        placed_box = transform_scene(box, Sim3(1.0, box_pose[:3, :3], box_pose[:3, 3]))
+        placed_grip = transform_scene(grip, Sim3(1.0, g[:3, :3], g[:3, 3]))
+        if k == 3:  # a part Gaussian at exactly a static one's place, in front of nothing else
+            m = placed_box.means.copy()
+            m[0] = static.means[5]
+            placed_box = GaussianScene(m, placed_box.quats_wxyz, placed_box.scales, placed_box.opacities, placed_box.sh)
+        parts = [Part(("box", box_pose.tobytes(), k == 3), placed_box), Part(("grip", g.tobytes()), placed_grip)]
+        # a moving camera looking down from the gripper
+        wrist = Camera(K=front.K, viewmat=np.linalg.inv(g @ np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.6],
+                                                                        [0, 0, 0, 1.0]])), height=56, width=72)
+        for name, cam, reuse in (("front", front, True), ("wrist", wrist, False)):
+            ours = inc.render(name, cam.viewmat, cam.K, cam.width, cam.height, parts, reuse=reuse)
+            ref = _full(static, [placed_box, placed_grip], cam, 2, bg, antialiased=antialiased)
+            for a, b in ((ours.rgb, ref.rgb), (ours.alpha, ref.alpha), (ours.depth, ref.depth)):
+                np.testing.assert_array_equal(a, b, err_msg=f"frame {k} {name}")
+        if k in (1, 4):  # only the tiles the parts touch were composited again
+            assert 0 < inc.last_dirty < 1
+        assert ref.alpha.max() > 0.5
+
+
+def test_block_culling_is_conservative():
+    """Blocks the culling drops hold no Gaussian the projection would keep."""
+    from fte.scene.render.cpu import EPS2D, _NREC, _preprocess
+    from fte.scene.render.incremental import CULL_GRAIN, _Blocks, _morton_order
+
+    static, _, _ = _scenes(1)
+    order = _morton_order(static.means)
+    m, q, s, o, sh = (np.ascontiguousarray(a[order]) for a in (static.means, static.quats_wxyz, static.scales,
+                                                                 static.opacities, static.sh))
+    blocks = _Blocks.of(m, s, o, CULL_GRAIN)
+    rng = np.random.default_rng(2)
+    dropped_some = False
+    for _ in range(12):
+        eye = rng.uniform(-0.4, 0.4, 3)  # inside the cloud, looking at a part of it
+        d = rng.normal(size=3)
+        cam = Camera.look_at(eye, eye + 0.3 * d / np.linalg.norm(d), up=(0.01, 0.02, 1), width=40, height=30,
+                             fov_y=np.deg2rad(rng.uniform(15, 60)))
+        keep = blocks.keep(cam.viewmat, cam.K, 40, 30, 0.01, 1e10, EPS2D)
+        n = len(m)
+        rec = np.empty((n, _NREC), np.float32)
+        valid = np.zeros(n, np.bool_)
+        _preprocess(m, q, s, o, sh, 1, cam.viewmat, cam.K, 40, 30, 0.01, 1e10, EPS2D, False, rec, rec.view(np.int32),
+                    np.empty(n, np.float32), valid, 1, np.zeros(1, np.int64), np.zeros(0, np.int32),
+                    np.zeros(0, np.bool_), CULL_GRAIN)
+        vis_blocks = np.unique(np.flatnonzero(valid) // CULL_GRAIN)
+        assert keep[vis_blocks].all()
+        dropped_some |= not keep.all()
+        assert valid.any()
+    assert dropped_some
+
+
+def _episode(example: str, index: int = 0):
+    """The inputs ``fte synth`` gives DemoRenderer.render_episode for demo ``index`` (as in fte.outputs)."""
+    import tempfile
+
+    from fte.config import load_config
+    from fte.examples import write_example
+    from fte.io.episode import resample_episode
+    from fte.methods import synthesize_method
+    from fte.motion.attach import object_trajectories, segment_attachments
+    from fte.outputs import _nearest
+    from fte.pipeline import prepare
+    from fte.scene.render.demos import camera_perturbations
+    from fte.scene.setup import build_task_scene
+
+    cfg = load_config(write_example(example, tempfile.mkdtemp(), scene_assets=False))
+    _, model = prepare(cfg)
+    scene = build_task_scene(cfg)
+    res = synthesize_method("fte", model, cfg, index + 1, cfg.synth.seed, scene=scene)
+    b = res.batch
+    t, p, q, g = b.t[index], b.pos[index], b.quat_xyzw[index], b.gripper[index]
+    tr, pr, qr, gr, _ = resample_episode(t, p, q, g, float(cfg.render.rate_hz))
+    movable = [o.name for o in scene.objects.objects if o.movable]
+    init = {nm: res.object_poses[nm][index] for nm in movable if nm in res.object_poses}
+    traj = object_trajectories(p, q, b.bounds, segment_attachments(cfg, model), init)
+    near = _nearest(t, tr)
+    idx = int(res.perturbations.index[index])
+    kw = dict(perturbation=camera_perturbations(cfg, res.perturbations.seed, idx),
+              jitter_seed=[res.perturbations.seed, idx, 0x1D])
+    return cfg, scene, (pr, qr, gr, {nm: v[near] for nm, v in traj.items()}), kw
+
+
+def _compare_demo(example, frames=None):
+    from fte.scene.render.demos import DemoRenderer
+
+    cfg, scene, (pr, qr, gr, traj), kw = _episode(example)
+    if frames is not None:
+        pr, qr, gr, traj = pr[frames], qr[frames], gr[frames], {k: v[frames] for k, v in traj.items()}
+    a = DemoRenderer(cfg, scene, "cpu").render_episode(pr, qr, gr, traj, **kw)
+    b = DemoRenderer(cfg, scene, "cpu", incremental=False).render_episode(pr, qr, gr, traj, **kw)
+    assert set(a) == set(b) and len(a) == len(cfg.cameras) == 2
+    for c in a:
+        d = np.abs(a[c].astype(np.int16) - b[c].astype(np.int16))
+        assert d.max() <= 1, (example, c, int(d.max()))
+        assert a[c].std() > 5  # a real image
+    return a, b
+
+
+def test_incremental_demo_frames_equal_full_render():
+    """A few frames of a push-pick-place demo, both cameras (box at rest, pushed, carried)."""
+    a, b = _compare_demo("push-pick-place", frames=np.r_[0:3, 45:48, 90:92])
+    for c in a:
+        assert np.array_equal(a[c], b[c])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("example", ["push-pick-place", "sweep", "write-a"])
+def test_incremental_whole_demos_equal_full_render(example):
+    _compare_demo(example)
