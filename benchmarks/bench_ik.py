@@ -25,13 +25,13 @@ import numpy as np
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _common import median_time, print_row  # noqa: E402
+from fte.motion.synthesize import synthesize  # noqa: E402
 
 from fte.config import config_from_dict  # noqa: E402
 from fte.examples import get_example  # noqa: E402
 from fte.metrics import resample_positions, resample_quats  # noqa: E402
 from fte.motion.segment import segment  # noqa: E402
 from fte.motion.skill import fit  # noqa: E402
-from fte.motion.synthesize import synthesize  # noqa: E402
 from fte.robot import check_feasibility, load_robot, solve_ik, spot_arm_options  # noqa: E402
 from fte.robot.ik import targets_in_base  # noqa: E402
 

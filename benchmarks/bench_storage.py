@@ -115,9 +115,9 @@ def main() -> int:
         rows.append((label, mb, p, pmin, enc))
 
     # LeRobot videos (h264 crf 18, yuv420p) as the pipeline wrote them
-    import av
-
     import json
+
+    import av
 
     lr = out / "lerobot"
     meta = json.loads((lr / "meta" / "fte.json").read_text())

@@ -17,7 +17,14 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import input_error
 from ..rotations import fix_quat_signs
-from .actions import ACTION_DIM, ACTION_KINDS, ROT6D_CONVENTIONS, STATE_DIM, actions_from_poses, states_from_poses
+from .actions import (
+    ACTION_DIM,
+    ACTION_KINDS,
+    ROT6D_CONVENTIONS,
+    STATE_DIM,
+    actions_from_poses,
+    states_from_poses,
+)
 
 __all__ = ["Episode", "resample_episode", "STATE_DIM", "DEFAULT_RATE_HZ"]
 

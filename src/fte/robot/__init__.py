@@ -12,14 +12,28 @@ Typical use (all arrays batched over N demos of T samples, task frame)::
 """
 
 from .align_target import robot_surface_points
-from .collision import (ArmCollisions, CollisionPoints, arm_collisions, arm_collisions_from_density,
-                        collision_points, posed_collision_points)
+from .collision import (
+                        ArmCollisions,
+                        CollisionPoints,
+                        arm_collisions,
+                        arm_collisions_from_density,
+                        collision_points,
+                        posed_collision_points,
+)
 from .feasibility import REASONS, Feasibility, check_feasibility, joint_speeds
 from .ik import IKResult, arm_q_of_demo, ik_first_pose, q0_from_demo, solve_ik
 from .kinematics import link_poses, tool_jacobians, tool_poses
 from .meshes import LinkMesh, load_meshes
-from .model import (PoseOptions, Robot, RobotOptions, load_robot, panda_options, panda_urdf, spot_arm_options,
-                    spot_arm_urdf)
+from .model import (
+                        PoseOptions,
+                        Robot,
+                        RobotOptions,
+                        load_robot,
+                        panda_options,
+                        panda_urdf,
+                        spot_arm_options,
+                        spot_arm_urdf,
+)
 from .surface import RobotSurface, posed_robot_gaussians, robot_surface
 
 __all__ = [

@@ -45,7 +45,14 @@ from ..errors import FteError, input_error
 from ..gaussians import GaussianScene
 from ..io.atomic import atomic_path
 from ..io.points import load_points
-from .icp import DEFAULT_INLIER_M, POOR_INLIER_FRACTION, POOR_RMSE_M, AlignResult, icp, umeyama
+from .icp import (
+    DEFAULT_INLIER_M,
+    POOR_INLIER_FRACTION,
+    POOR_RMSE_M,
+    AlignResult,
+    icp,
+    umeyama,
+)
 from .transform import Sim3
 
 __all__ = [

@@ -137,9 +137,8 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             raise FteError("datasets need all cameras at one image size; give every camera the same width/height")
         zw = lw = None
         if "dp-zarr" in plan.formats:
-            from ..io.zarr_dp import DPZarrWriter
-
             from ..io.image_codecs import image_compressor
+            from ..io.zarr_dp import DPZarrWriter
 
             zw = stack.enter_context(DPZarrWriter(
                 out / "dataset.zarr", cameras=cams, camera_keys=keys, image_shape=shape,

@@ -44,9 +44,13 @@ def gripper_model(cfg: TaskConfig) -> GripperModel:
     return GripperModel.from_splat(cfg.resolve(g.source), open_m=g.open_m, closed_m=g.closed_m)
 
 
-def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None) -> DemoRenderer:
-    """The :class:`~fte.scene.render.demos.DemoRenderer` of a task (``renderer`` overrides ``render.renderer``)."""
+def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None, *,
+                  incremental: bool = True) -> DemoRenderer:
+    """The :class:`~fte.scene.render.demos.DemoRenderer` of a task (``renderer`` overrides ``render.renderer``).
+
+    ``incremental=False`` renders every CPU frame in full (the reference the cached path equals).
+    """
     if not cfg.cameras:
         raise FteError(f"{cfg.name}: rendering needs at least one entry in 'cameras'")
     return DemoRenderer(camera_rig(cfg), scene.objects, gripper_model(cfg), renderer or cfg.render.renderer,
-                        background=cfg.render.background)
+                        background=cfg.render.background, incremental=incremental)

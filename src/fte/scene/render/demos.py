@@ -78,8 +78,8 @@ class DemoRenderer:
     """
 
     def __init__(self, rig: CameraRig, objects, gripper: GripperModel, renderer: str = "auto",
-                 background=(0.93, 0.93, 0.95)):
-        from . import get_renderer
+                 background=(0.93, 0.93, 0.95), incremental: bool = True):
+        from . import get_renderer, render_cpu
 
         if not rig.cameras:
             raise FteError("rendering needs at least one camera")
@@ -93,6 +93,18 @@ class DemoRenderer:
         self.background = np.asarray(background, dtype=np.float32)
         self.sh_degree = max(self.static.sh_degree, *(o.gaussians.sh_degree for o in self.movable.values()),
                              self.gripper.body.sh_degree)
+        self.antialiased = (self.static.antialiased or self.gripper.body.antialiased
+                            or any(o.gaussians.antialiased for o in self.movable.values()))
+        # CPU: frames reuse the static scene's projection and unchanged tiles (same images; see
+        # fte.scene.render.incremental). ``incremental=False`` renders every frame in full.
+        self._inc = None
+        if incremental and self.render_fn is render_cpu:
+            from .incremental import IncrementalRenderer
+
+            self._inc = IncrementalRenderer(self.static, sh_degree=self.sh_degree, background=self.background,
+                                            antialiased=self.antialiased)
+            self._placed: dict = {}
+            self._grip_local: tuple = (None, None)
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -126,13 +138,41 @@ class DemoRenderer:
             out.append(np.asarray(vm, dtype=np.float64))
         return out
 
+    def frame_parts(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray]) -> list:
+        """The moving parts of a frame (objects, then the gripper) as keyed
+        :class:`~fte.scene.render.incremental.Part`; a part placed as in the last frame is reused."""
+        from .incremental import Part
+
+        parts = []
+        for nm, o in self.movable.items():
+            p = np.asarray(object_poses.get(nm, o.pose), dtype=np.float64)
+            key = (nm, p.tobytes())
+            if self._placed.get(nm, (None,))[0] != key:
+                self._placed[nm] = (key, transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
+            parts.append(Part(*self._placed[nm]))
+        m = np.asarray(ee_pose, dtype=np.float64)
+        g = float(gripper)
+        if self._grip_local[0] != g:  # the fingers at this opening
+            self._grip_local = (g, self.gripper.local(g))
+        # as GripperModel.at (without its labels, which do not render)
+        grip = transform_scene(self._grip_local[1], Sim3(1.0, m[:3, :3], m[:3, 3]))
+        parts.append(Part(("gripper", m.tobytes(), g), grip))
+        return parts
+
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
         """One frame from every camera: list of (H, W, 3) uint8."""
+        vms = self.viewmats(ee_pose, perturbation, jitter_rng)
+        if self._inc is not None:
+            parts = self.frame_parts(ee_pose, gripper, object_poses)
+            return [self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
+                                     reuse=not (wr or jit is not None)).rgb_uint8
+                    for i, (cam, vm, wr, jit) in enumerate(zip(self.rig.cameras, vms, self.rig.wrist, self.rig.jitter))]
         sc = self.frame_scene(ee_pose, gripper, object_poses)
         imgs = []
-        for cam, vm in zip(self.rig.cameras, self.viewmats(ee_pose, perturbation, jitter_rng)):
+        for cam, vm in zip(self.rig.cameras, vms):
             r = self.render_fn(sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, vm, cam.K, cam.width,
-                               cam.height, background=self.background, sh_degree=self.sh_degree)
+                               cam.height, background=self.background, sh_degree=self.sh_degree,
+                               antialiased=self.antialiased)
             imgs.append(r.rgb_uint8 if hasattr(r, "rgb_uint8") else np.clip(np.asarray(r.rgb) * 255 + 0.5, 0, 255).astype(np.uint8))
         return imgs
 
