@@ -75,7 +75,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -88,7 +87,7 @@ import numpy as np
 from ..errors import FteError, input_error
 from ..extras import require
 from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
-from .atomic import move_into_place
+from .writer import StagedWriter
 from .episode import Episode
 
 __all__ = [
@@ -270,7 +269,7 @@ class _VideoFile:
     path: Path | None = None
 
 
-class LeRobotWriter:
+class LeRobotWriter(StagedWriter):
     """Stream :class:`fte.io.episode.Episode` objects into a LeRobot v3.0 dataset, atomically.
 
     Parameters
@@ -347,6 +346,7 @@ class LeRobotWriter:
         for m in ("pyarrow", "av"):
             require(m, "datasets", "the LeRobot export")
         self.root = Path(root)
+        self.path = self.root
         parent = self.root.parent
         if not parent.is_dir():
             raise input_error(self.root, None, f"output directory {str(parent)!r} does not exist")
@@ -399,7 +399,6 @@ class LeRobotWriter:
         self._ep_rows: list[dict] = []
         self._ep_schema = None
         self._videos = {k: _VideoFile(k) for k in self.video_keys}
-        self._closed = False
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".tmp", dir=parent))
 
     # construction helpers -----------------------------------------------------------------
@@ -430,16 +429,6 @@ class LeRobotWriter:
         if len(out) != n:
             raise input_error(self.root, field, f"expected {n} names, got {len(out)}")
         return out
-
-    # context manager ----------------------------------------------------------------------
-    def __enter__(self) -> "LeRobotWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     @property
     def n_episodes(self) -> int:
@@ -544,8 +533,7 @@ class LeRobotWriter:
     def add_episode(self, ep: Episode) -> None:
         """Append one episode: its frames to the data file, its images to each camera's video,
         its row (indices, video spans, stats) to the episodes table."""
-        if self._closed:
-            raise FteError(f"{self.root}: writer is already closed")
+        self._check_open()
         task = self._check(ep)
         task_index = self._tasks.setdefault(task, len(self._tasks))
         ep_index, start, n = self._n_eps, self._n_frames, ep.n
@@ -796,55 +784,43 @@ class LeRobotWriter:
             "joint_names": list(self.joint_names or ()) if self.has_joints else [],
         }
 
-    def close(self) -> None:
-        """Finish every file, write ``meta/`` and move the dataset to ``root``."""
-        if self._closed:
-            return
-        try:
-            if self._n_eps == 0:
-                raise FteError(f"{self.root}: no episodes were added; nothing written")
-            for v in self._videos.values():
-                self._close_video(v)
-            self._data_writer.close()
-            self._data_writer = None
-            self._flush_episode_rows()
-            self._ep_writer.close()
-            self._ep_writer = None
-            self._write_tasks()
-            features = self._features()
-            for k in self.video_keys:
-                features[k]["info"] = self._video_info(k)
-            # Field order of lerobot's DatasetInfo.to_dict() (``tools`` is dropped when unset).
-            info = {
-                "codebase_version": CODEBASE_VERSION,
-                "fps": self.fps,
-                "features": features,
-                "total_episodes": self._n_eps,
-                "total_frames": self._n_frames,
-                "total_tasks": len(self._tasks),
-                "chunks_size": self.chunks_size,
-                "data_files_size_in_mb": self.data_files_size_in_mb,
-                "video_files_size_in_mb": self.video_files_size_in_mb,
-                "data_path": DEFAULT_DATA_PATH,
-                "video_path": DEFAULT_VIDEO_PATH if self.video_keys else None,
-                "robot_type": self.robot_type,
-                "splits": {"train": f"0:{self._n_eps}"},
-            }
-            _write_json(info, self._tmp / "meta" / "info.json")
-            _write_json(self._fte_meta(), self._tmp / FTE_META_PATH)
-            stats = {k: _tolist(r.result()) for k, r in self._stats.items()}
-            _write_json(stats, self._tmp / "meta" / "stats.json")
-            move_into_place(self._tmp, self.root)
-        except BaseException:
-            self.abort()
-            raise
-        self._closed = True
+    def _finish(self) -> None:
+        # Finish every file and write meta/ into the temporary.
+        if self._n_eps == 0:
+            raise FteError(f"{self.root}: no episodes were added; nothing written")
+        for v in self._videos.values():
+            self._close_video(v)
+        self._data_writer.close()
+        self._data_writer = None
+        self._flush_episode_rows()
+        self._ep_writer.close()
+        self._ep_writer = None
+        self._write_tasks()
+        features = self._features()
+        for k in self.video_keys:
+            features[k]["info"] = self._video_info(k)
+        # Field order of lerobot's DatasetInfo.to_dict() (``tools`` is dropped when unset).
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "fps": self.fps,
+            "features": features,
+            "total_episodes": self._n_eps,
+            "total_frames": self._n_frames,
+            "total_tasks": len(self._tasks),
+            "chunks_size": self.chunks_size,
+            "data_files_size_in_mb": self.data_files_size_in_mb,
+            "video_files_size_in_mb": self.video_files_size_in_mb,
+            "data_path": DEFAULT_DATA_PATH,
+            "video_path": DEFAULT_VIDEO_PATH if self.video_keys else None,
+            "robot_type": self.robot_type,
+            "splits": {"train": f"0:{self._n_eps}"},
+        }
+        _write_json(info, self._tmp / "meta" / "info.json")
+        _write_json(self._fte_meta(), self._tmp / FTE_META_PATH)
+        stats = {k: _tolist(r.result()) for k, r in self._stats.items()}
+        _write_json(stats, self._tmp / "meta" / "stats.json")
 
-    def abort(self) -> None:
-        """Discard everything written; nothing is left at ``root`` or at the temporary name."""
-        if self._closed:
-            return
-        self._closed = True
+    def _release(self) -> None:
         for v in self._videos.values():
             if v.container is not None:
                 try:
@@ -859,7 +835,6 @@ class LeRobotWriter:
                 except Exception:
                     pass
         self._data_writer = self._ep_writer = None
-        shutil.rmtree(self._tmp, ignore_errors=True)
 
 
 def _write_json(data: Any, path: Path) -> None:

@@ -35,7 +35,7 @@ import numpy as np
 from ..demo import Demo, make_demo, marks_to_indices
 from ..errors import FteError, input_error
 from .actions import ACTION_DIM, actions_from_poses
-from .atomic import move_into_place
+from .writer import StagedWriter
 
 __all__ = ["list_demo_keys", "read_teleop_h5", "TeleopH5Writer", "write_teleop_h5"]
 
@@ -294,7 +294,7 @@ def _set_attrs(obj: h5py.HLObject, attrs: Mapping | None, where: str) -> None:
             raise FteError(f"{where}: attribute {k!r}: {e}") from None
 
 
-class TeleopH5Writer:
+class TeleopH5Writer(StagedWriter):
     """Stream demos into a teleop HDF5 file, atomically.
 
     Data go to a temporary file in the destination's directory, which is renamed to ``path``
@@ -353,26 +353,11 @@ class TeleopH5Writer:
                 self._f.close()
             self._tmp.unlink(missing_ok=True)
             raise
-        self._closed = False
-
-    # context manager ----------------------------------------------------------------------
-    def __enter__(self) -> "TeleopH5Writer":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     @property
     def keys(self) -> tuple[str, ...]:
         """Demo keys written so far, in order."""
         return tuple(self._keys)
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise FteError(f"{self.path}: writer is already closed")
 
     def add_demo(
         self,
@@ -507,35 +492,22 @@ class TeleopH5Writer:
         )
         return self._keys[-1]
 
-    def close(self) -> None:
-        """Finish the file and move it to ``path``."""
-        if self._closed:
-            return
-        try:
-            env_args = {
-                "env_name": "fte_teleop",
-                "env_version": "fte",
-                "env_kwargs": {"control_freq": round(float(np.median(self._rates)), 6) if self._rates else None},
-            }
-            self._data.attrs["total"] = int(self._total)
-            self._data.attrs["env_args"] = json.dumps(env_args)
-            _set_attrs(self._data, self._attrs, str(self.path))
-            self._f.close()
-            move_into_place(self._tmp, self.path)
-        except BaseException:
-            self.abort()
-            raise
-        self._closed = True
+    def _finish(self) -> None:
+        env_args = {
+            "env_name": "fte_teleop",
+            "env_version": "fte",
+            "env_kwargs": {"control_freq": round(float(np.median(self._rates)), 6) if self._rates else None},
+        }
+        self._data.attrs["total"] = int(self._total)
+        self._data.attrs["env_args"] = json.dumps(env_args)
+        _set_attrs(self._data, self._attrs, str(self.path))
+        self._f.close()
 
-    def abort(self) -> None:
-        """Discard everything written; nothing is left at ``path`` or at the temporary name."""
-        if self._closed:
-            return
-        self._closed = True
+    def _release(self) -> None:
         try:
             self._f.close()
-        finally:
-            self._tmp.unlink(missing_ok=True)
+        except Exception:  # already failing; the temporary goes anyway
+            pass
 
 
 def write_teleop_h5(

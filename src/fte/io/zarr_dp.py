@@ -53,6 +53,7 @@ from ..errors import FteError, input_error
 from ..extras import require
 from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
 from .atomic import move_into_place
+from .writer import StagedWriter
 from .episode import Episode
 
 __all__ = ["DPZarrWriter", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]
@@ -115,7 +116,7 @@ class _Appender:
         self._pending, self._n_pending = [], 0
 
 
-class DPZarrWriter:
+class DPZarrWriter(StagedWriter):
     """Stream :class:`fte.io.episode.Episode` objects into a Diffusion Policy zarr replay buffer.
 
     Parameters
@@ -201,7 +202,6 @@ class DPZarrWriter:
         self._ends: list[int] = []
         self._total = 0
         self._app: dict[str, _Appender] = {}
-        self._closed = False
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent))
         try:
             self._root = zarr.open_group(str(self._tmp), mode="w", zarr_format=2)
@@ -210,16 +210,6 @@ class DPZarrWriter:
         except BaseException:
             shutil.rmtree(self._tmp, ignore_errors=True)
             raise
-
-    # context manager ----------------------------------------------------------------------
-    def __enter__(self) -> "DPZarrWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     @property
     def n_episodes(self) -> int:
@@ -308,8 +298,7 @@ class DPZarrWriter:
 
     def add_episode(self, ep: Episode) -> None:
         """Append one episode (its rows, images and a new ``episode_ends`` entry)."""
-        if self._closed:
-            raise FteError(f"{self.path}: writer is already closed")
+        self._check_open()
         self._check(ep)
         if not self._app:
             self._create_arrays(ep)
@@ -322,41 +311,36 @@ class DPZarrWriter:
         self._total += ep.n
         self._ends.append(self._total)
 
-    def close(self) -> None:
-        """Flush the buffered rows, write ``meta/episode_ends`` and move the store to ``path``."""
-        if self._closed:
-            return
-        try:
-            import zarr
+    def _finish(self) -> None:
+        # Flush the buffered rows, write meta/episode_ends and the attributes, consolidate.
+        import zarr
 
-            if not self._ends:
-                raise FteError(f"{self.path}: no episodes were added; nothing written")
-            for a in self._app.values():
-                a.flush()
-            ends = np.asarray(self._ends, dtype=np.int64)
-            arr = self._meta.create_array(
-                "episode_ends", shape=ends.shape, chunks=ends.shape, dtype=np.int64, compressors=None, fill_value=0
-            )
-            arr[:] = ends
-            self._root.attrs.update({
-                "fte": {"writer": "fte.io.zarr_dp.DPZarrWriter", "n_episodes": len(ends), "n_frames": int(ends[-1]),
-                        "cameras": list(self.cameras), "camera_keys": list(self.camera_keys),
-                        "rgb_keys": {c: f"rgb_{k}" for c, k in zip(self.cameras, self.camera_keys)},
-                        **convention_attrs(self.action_kind, self.rot6d),
-                        "joint_states": "data/lowdim_joint_states" if self.has_joints else "absent",
-                        "joint_names": list(self.joint_names or ()),
-                        "image_codec": _codec_id(self.image_compressor) if self.cameras else None},
-                **self._attrs,
-            })
-            zarr.consolidate_metadata(str(self._tmp), zarr_format=2)
-            if self.path.name.endswith(".zip"):
-                self._finish_zip()
-            else:
-                move_into_place(self._tmp, self.path)
-        except BaseException:
-            self.abort()
-            raise
-        self._closed = True
+        if not self._ends:
+            raise FteError(f"{self.path}: no episodes were added; nothing written")
+        for a in self._app.values():
+            a.flush()
+        ends = np.asarray(self._ends, dtype=np.int64)
+        arr = self._meta.create_array(
+            "episode_ends", shape=ends.shape, chunks=ends.shape, dtype=np.int64, compressors=None, fill_value=0
+        )
+        arr[:] = ends
+        self._root.attrs.update({
+            "fte": {"writer": "fte.io.zarr_dp.DPZarrWriter", "n_episodes": len(ends), "n_frames": int(ends[-1]),
+                    "cameras": list(self.cameras), "camera_keys": list(self.camera_keys),
+                    "rgb_keys": {c: f"rgb_{k}" for c, k in zip(self.cameras, self.camera_keys)},
+                    **convention_attrs(self.action_kind, self.rot6d),
+                    "joint_states": "data/lowdim_joint_states" if self.has_joints else "absent",
+                    "joint_names": list(self.joint_names or ()),
+                    "image_codec": _codec_id(self.image_compressor) if self.cameras else None},
+            **self._attrs,
+        })
+        zarr.consolidate_metadata(str(self._tmp), zarr_format=2)
+
+    def _publish(self) -> None:
+        if self.path.name.endswith(".zip"):
+            self._finish_zip()
+        else:
+            move_into_place(self._tmp, self.path)
 
     def _finish_zip(self) -> None:
         fd, tmpzip = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
@@ -374,12 +358,6 @@ class DPZarrWriter:
             raise
         shutil.rmtree(self._tmp, ignore_errors=True)
 
-    def abort(self) -> None:
-        """Discard everything written; nothing is left at ``path`` or at the temporary name."""
-        if self._closed:
-            return
-        self._closed = True
-        shutil.rmtree(self._tmp, ignore_errors=True)
 
 
 def _codec_id(codec) -> str | None:
