@@ -54,14 +54,26 @@ def pose_fit(steps: int = 1000) -> list[dict]:
     demo = make_demo(t, y, (Rotation.from_quat([1.0, 0, 0, 0]) * Rotation.from_rotvec(rv)).as_quat(), np.zeros(steps))
     seg = [Segment(0, 0, steps - 1, 0.0)]
     ours = median_time(lambda: fit(demo, seg), repeat=21)
-    compiled = rot.unwrap_rotvec
+    compiled = rot.quat_log_chart
+
+    def former_log_chart(q0, q, unwrap=True):
+        # The former path: scipy rotations and the Python unwrap loop.
+        if np.asarray(q).ndim != 2:
+            return compiled(q0, q, unwrap)
+        r = (Rotation.from_quat(q0).inv() * Rotation.from_quat(q)).as_rotvec()
+        return _unwrap_loop(r) if unwrap else r
+
     try:
-        rot.unwrap_rotvec = _unwrap_loop  # quat_log_chart looks it up in the module at call time
+        rot.quat_log_chart = former_log_chart
+        import fte.motion.skill as skill_mod
+
+        skill_mod.quat_log_chart = former_log_chart  # imported by name there
         loop = median_time(lambda: fit(demo, seg), repeat=7)
     finally:
-        rot.unwrap_rotvec = compiled
+        rot.quat_log_chart = compiled
+        skill_mod.quat_log_chart = compiled
     print(f"pose fit: {steps} samples, position + orientation chart, 50 weights per dim")
-    return [print_row("pose fit (compiled unwrap)", ours, loop, "same fit, Python unwrap loop")]
+    return [print_row("pose fit (compiled chart)", ours, loop, "same fit, scipy chart + Python unwrap")]
 
 
 def run(goals: int = 256, steps: int = 1000, anchor_goals: int | None = None) -> list[dict]:

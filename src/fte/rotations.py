@@ -120,6 +120,38 @@ def _unwrap_kernel(r):
         r[k] = c
 
 
+@nb.njit(cache=True)
+def _log_chart_kernel(q0, q, out):
+    """``out[t] = log(q0^-1 q[t])`` as rotation vectors (rad), as scipy's ``as_rotvec``.
+
+    q0 : (4,) xyzw, q : (T, 4) xyzw (any norm), out : (T, 3). The relative rotation is taken with
+    a non-negative scalar part, so angles lie in [0, pi].
+    """
+    n0 = np.sqrt(q0[0] * q0[0] + q0[1] * q0[1] + q0[2] * q0[2] + q0[3] * q0[3])
+    ax, ay, az, aw = -q0[0] / n0, -q0[1] / n0, -q0[2] / n0, q0[3] / n0  # conjugate = inverse
+    for t in range(q.shape[0]):
+        n = np.sqrt(q[t, 0] * q[t, 0] + q[t, 1] * q[t, 1] + q[t, 2] * q[t, 2] + q[t, 3] * q[t, 3])
+        bx, by, bz, bw = q[t, 0] / n, q[t, 1] / n, q[t, 2] / n, q[t, 3] / n
+        # Hamilton product a * b, scalar last.
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        w = aw * bw - ax * bx - ay * by - az * bz
+        if w < 0.0:
+            x, y, z, w = -x, -y, -z, -w
+        s = np.sqrt(x * x + y * y + z * z)
+        angle = 2.0 * np.arctan2(s, w)
+        if angle <= 1e-3:
+            # angle / sin(angle / 2) by its series (scipy uses the same one below 1e-3)
+            a2 = angle * angle
+            scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+        else:
+            scale = angle / np.sin(angle / 2.0)
+        out[t, 0] = scale * x
+        out[t, 1] = scale * y
+        out[t, 2] = scale * z
+
+
 def quat_log_chart(q0_xyzw: np.ndarray, quats_xyzw: np.ndarray, unwrap: bool = True) -> np.ndarray:
     """The chart of the paper: ``r_t = log(q0^-1 q_t)`` as rotation vectors.
 
@@ -138,6 +170,13 @@ def quat_log_chart(q0_xyzw: np.ndarray, quats_xyzw: np.ndarray, unwrap: bool = T
     """
     q0 = np.asarray(q0_xyzw, dtype=np.float64)
     q = np.asarray(quats_xyzw, dtype=np.float64)
+    if q.ndim == 2 and q0.shape == (4,):
+        # One sequence (every segment fit): compiled, without scipy's per-call overhead.
+        r = np.empty((len(q), 3))
+        _log_chart_kernel(np.ascontiguousarray(q0), np.ascontiguousarray(q), r)
+        if unwrap:
+            _unwrap_kernel(r)
+        return r
     if q.ndim == 2:
         rel = Rotation.from_quat(q0).inv() * Rotation.from_quat(q)
         r = rel.as_rotvec()
