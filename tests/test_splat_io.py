@@ -664,3 +664,30 @@ def test_spz_antialiased_flag_read_written_and_rendered(tmp_path):
         r = render_scene(sc, cam, renderer="cpu")
         r_aa = render_scene(sc, cam, renderer="cpu", antialiased=True)
         assert np.array_equal(r.alpha, r_aa.alpha) is want
+
+
+def test_spz_decompression_bomb_is_refused_before_inflating(tmp_path):
+    # A header declaring 10 Gaussians followed by 64 MB of zeros: ~64 kB on disk. The reader must
+    # refuse it having inflated about what the header declares, not the whole stream.
+    import tracemalloc
+    import zlib as _zlib
+
+    header = struct.pack("<IIIBBBB", 0x5053474E, 2, 10, 0, 12, 0, 0)
+    co = _zlib.compressobj(9, _zlib.DEFLATED, 16 + _zlib.MAX_WBITS)
+    zeros = bytes(1 << 20)
+    body = co.compress(header) + b"".join(co.compress(zeros) for _ in range(64)) + co.flush()
+    p = tmp_path / "bomb.spz"
+    p.write_bytes(body)
+    assert len(body) < 200_000
+    tracemalloc.start()
+    with pytest.raises(FteError, match="decompression bomb"):
+        read_spz(p)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 << 20, f"peak {peak / 2**20:.1f} MiB while refusing a 64 MiB bomb"
+    # The same header with exactly its declared streams still reads.
+    from fte.io.splat import _spz_sizes, splat_count
+
+    ok = tmp_path / "ok.spz"
+    ok.write_bytes(gzip.compress(header + bytes(sum(_spz_sizes(10, 0, 2)))))
+    assert read_spz(ok).n == 10 and splat_count(ok) == 10 and splat_count(p) == 10

@@ -204,7 +204,7 @@ class SceneConfig(_Model):
 
 class SynthConfig(_Model):
     num_demos: int = Field(256, ge=1)
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, lt=2**63)  # stored as an int64 HDF5 attribute
     include_expert: bool = False
     batch_size: int = Field(256, ge=1)
 
@@ -291,15 +291,58 @@ def config_from_dict(data: dict, base_dir: Path | str = ".", source: str = "<con
         raise FteError(f"{source}: {format_validation(e)}") from None
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                dup = key in seen
+            except TypeError:  # an unhashable key: the base class reports it
+                break
+            if dup:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark,
+                    f"duplicate key {key!r} (first at line {seen[key].line + 1})", key_node.start_mark)
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _UniqueKeyLoader.construct_mapping)
+
+# File signatures of things users pass where a task YAML goes.
+_SIGNATURES = {b"\x89HDF\r\n\x1a\n": "an HDF5 file", b"PK\x03\x04": "a zip/.npz archive",
+               b"\x1f\x8b": "a gzip file (.spz?)", b"ply": "a .ply point cloud/splat", b"\x93NUMPY": "a .npy array"}
+
+
+def read_yaml(path: Path | str, what: str = "task config YAML"):
+    """Parse a YAML file strictly: UTF-8 text, no duplicate keys; :class:`FteError` naming the file otherwise."""
+    path = Path(path)
+    raw = path.read_bytes()
+    kind = next((k for sig, k in _SIGNATURES.items() if raw.startswith(sig)), None)
+    if kind is not None:
+        raise FteError(f"{path}: this is {kind}, expected a {what}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise FteError(f"{path}: not UTF-8 text (byte {e.start}: {raw[e.start:e.start + 1]!r}); "
+                       f"expected a {what}") from None
+    if "\x00" in text:
+        raise FteError(f"{path}: a binary file (NUL bytes), expected a {what}")
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as e:
+        raise FteError(f"{path}: not valid YAML: {e}") from None
+
+
 def load_config(path: Path | str) -> TaskConfig:
-    """Read and validate a task config YAML file."""
+    """Read and validate a task config YAML file (UTF-8, no key given twice in a mapping)."""
     path = Path(path)
     if not path.is_file():
         raise FteError(f"{path}: no such config file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise FteError(f"{path}: not valid YAML: {e}") from None
+    data = read_yaml(path)
     return config_from_dict(data or {}, base_dir=path.parent, source=str(path))
 
 

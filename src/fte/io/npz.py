@@ -46,9 +46,11 @@ def read_npz(path: str | os.PathLike) -> Demo:
     src = str(path)
     if not p.is_file():
         raise input_error(src, None, "file not found" if not p.exists() else "not a file")
+    if p.stat().st_size == 0:
+        raise input_error(src, None, "an empty file (0 bytes); expected an .npz archive of named arrays")
     try:
         z = np.load(p, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise input_error(src, None, f"not a readable .npz archive ({e})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise input_error(src, None, "expected an .npz archive of named arrays, got a single .npy array")
@@ -74,7 +76,9 @@ def read_npz(path: str | os.PathLike) -> Demo:
         marks = None
         for name in ("marks", "segment_marks"):
             if name in z.files:
-                marks = marks_from_value(need(name), n)
+                marks = marks_from_value(need(name), n, form="indices" if name == "segment_marks" else None,
+                                         source=f"{src} {name}",
+                                         hint="name the array segment_marks to say they are split indices")
                 break
         joints = need("arm_q") if "arm_q" in z.files else None
         names = decode_strings(need("arm_joint_names")) if joints is not None and "arm_joint_names" in z.files else ()

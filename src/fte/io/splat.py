@@ -77,6 +77,8 @@ from .atomic import atomic_path
 from .ply import read_vertex, vertex_columns
 
 __all__ = [
+    "splat_count",
+    "spz_header",
     "read_ply",
     "write_ply",
     "read_splat",
@@ -467,13 +469,101 @@ def _spz_sizes(n: int, sh_degree: int, version: int) -> list[int]:
     return [n * (6 if version == 1 else 9), n, n * 3, n * 3, n * (4 if version >= 3 else 3), n * dim * 3]
 
 
+#: Most bytes of extensions accepted after the attribute streams of a gzipped spz.
+SPZ_MAX_EXTENSION_BYTES = 1 << 20
+
+
+def _gunzip_spz(path, data: bytes) -> bytes:
+    """Inflate a gzipped spz, never past what its header declares (a decompression bomb is refused).
+
+    The 16-byte header is inflated first; the point count, SH degree and version give the exact
+    size of the attribute streams, and the rest is inflated in steps up to that size (plus
+    :data:`SPZ_MAX_EXTENSION_BYTES` when the header flags extensions). A stream that still has
+    output beyond that cap is refused before it is inflated.
+    """
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)  # gzip container
+    try:
+        raw = bytearray(d.decompress(data, _LEGACY_HEADER.size))
+        tail = d.unconsumed_tail
+        if len(raw) < _LEGACY_HEADER.size:
+            return bytes(raw)
+        magic, version, n, deg, _, flags, _ = _LEGACY_HEADER.unpack_from(raw)
+        if magic != _SPZ_MAGIC or not 1 <= version <= 4 or deg > 4:
+            return bytes(raw)  # the caller names the bad field
+        cap = _LEGACY_HEADER.size + sum(_spz_sizes(n, deg, version)) + (
+            SPZ_MAX_EXTENSION_BYTES if flags & _SPZ_FLAG_EXTENSIONS else 0)
+        step = 1 << 24
+        while not d.eof and len(raw) < cap:
+            chunk = d.decompress(tail, min(step, cap - len(raw)))
+            tail = d.unconsumed_tail
+            raw += chunk
+            if not chunk and not tail:
+                break
+        if not d.eof:
+            extra = d.decompress(tail, 1) if tail else d.flush()
+            if len(raw) + len(extra) > cap:
+                raise input_error(path, None, f"the gzip stream inflates past the {cap} bytes its header "
+                                              f"declares ({n} Gaussians, SH degree {deg}); a corrupt file or a "
+                                              "decompression bomb, refused")
+            raw += extra
+            if not d.eof:
+                raise input_error(path, None, "truncated gzip stream (no end of stream); expected a gzipped spz")
+    except zlib.error as e:
+        raise input_error(path, None, f"corrupt or truncated gzip stream ({e}); expected a gzipped spz") from None
+    return bytes(raw)
+
+
+def spz_header(path: str | os.PathLike) -> dict:
+    """The header of an spz file (``version``, ``n``, ``sh_degree``, ...), without inflating its streams."""
+    data = _read_bytes(path)
+    if data[:2] == b"\x1f\x8b":
+        try:
+            raw = zlib.decompressobj(16 + zlib.MAX_WBITS).decompress(data[:4096], _LEGACY_HEADER.size)
+        except zlib.error as e:
+            raise input_error(path, None, f"corrupt gzip stream ({e}); expected a gzipped spz") from None
+        if len(raw) < _LEGACY_HEADER.size:
+            raise input_error(path, "header", "truncated; expected a 16-byte header")
+        magic, version, n, deg, fbits, flags, _ = _LEGACY_HEADER.unpack_from(raw)
+    elif len(data) >= _NGSP_HEADER.size:
+        magic, version, n, deg, fbits, flags, _, _ = _NGSP_HEADER.unpack_from(data)
+    else:
+        raise input_error(path, None, "not an spz file (neither gzip nor an 'NGSP' header)")
+    if magic != _SPZ_MAGIC:
+        raise input_error(path, "magic", f"0x{magic:08x}, expected 0x{_SPZ_MAGIC:08x} ('NGSP'); not an spz file")
+    return {"version": version, "n": n, "sh_degree": deg, "fractional_bits": fbits, "flags": flags}
+
+
+def splat_count(path: str | os.PathLike) -> int:
+    """Number of Gaussians a splat file declares (``.ply`` header, ``.splat`` size, ``.spz`` header).
+
+    Reads only the header, so a scene can be checked before any work.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext == ".splat":
+        if not p.is_file():
+            raise input_error(path, None, "file not found")
+        return p.stat().st_size // _SPLAT_DTYPE.itemsize
+    if ext == ".spz":
+        return int(spz_header(p)["n"])
+    if ext == ".ply":
+        if not p.is_file():
+            raise input_error(path, None, "file not found")
+        with open(p, "rb") as fh:
+            head = fh.read(65536)
+        if not head.startswith(b"ply"):
+            raise input_error(path, None, "not a .ply file (no 'ply' magic)")
+        m = re.search(rb"^element vertex (\d+)\s*$", head.split(b"end_header")[0], re.M)
+        if m is None:
+            raise input_error(path, "element vertex", "missing from the header")
+        return int(m.group(1))
+    raise input_error(path, None, f"unknown scene format {ext!r}; expected one of {sorted(_READERS)}")
+
+
 def _spz_streams(path, data: bytes) -> tuple[dict, list[bytes], bytes]:
     """Split an spz file into (header fields, six attribute byte strings, extension bytes)."""
     if data[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(data)
-        except (OSError, EOFError, zlib.error) as e:
-            raise input_error(path, None, f"corrupt or truncated gzip stream ({e}); expected a gzipped spz") from None
+        raw = _gunzip_spz(path, data)
         if len(raw) < _LEGACY_HEADER.size:
             raise input_error(path, "header", f"truncated: {len(raw)} bytes after gunzip, expected a 16-byte header")
         magic, version, n, deg, fbits, flags, _ = _LEGACY_HEADER.unpack_from(raw)

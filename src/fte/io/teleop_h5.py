@@ -135,19 +135,33 @@ def decode_strings(x) -> tuple[str, ...]:
 
 def read_dataset(grp: h5py.Group, name: str, source: str, path_in_file: str) -> np.ndarray:
     """``grp[name]`` as an array, or :class:`FteError` naming the file and the dataset path."""
-    d = grp.get(name)
+    link = grp.get(name, getlink=True)
+    if isinstance(link, (h5py.ExternalLink, h5py.SoftLink)):
+        try:
+            d = grp[name]
+        except (KeyError, OSError):
+            target = (f"{link.filename}:{link.path}" if isinstance(link, h5py.ExternalLink) else link.path)
+            kind = "an HDF5 external link" if isinstance(link, h5py.ExternalLink) else "an HDF5 soft link"
+            raise input_error(source, path_in_file, f"{kind} to {target} whose target is missing; "
+                                                    "copy the data into the file or restore the linked file") from None
+    else:
+        d = grp.get(name)
     if not isinstance(d, h5py.Dataset):
         have = sorted(grp.keys())
         raise input_error(source, path_in_file, f"missing dataset (found: {', '.join(have) or 'nothing'})")
     return d[()]
 
 
-def marks_from_value(value, n: int):
+def marks_from_value(value, n: int, form: str | None = None, source: str = "marks",
+                     hint: str = "set the attribute form='indices' (or 'flags') to say which"):
     """Operator marks from a stored dataset or attribute, before :func:`fte.demo.marks_to_indices`.
 
-    An array of length ``T`` is per-step flags (non-zero = pressed); a shorter one is split
-    indices (valid indices are 1..T-2, so such a list is always shorter than T). A string is
-    parsed as JSON (our writer stores list attributes that way).
+    ``form`` says what the array is: ``"flags"`` (length ``T``, non-zero = pressed) or
+    ``"indices"`` (split indices); fte's writer records it as the ``form`` attribute of
+    ``obs/marks``. Without it an array of length ``T`` is per-step flags and a shorter one split
+    indices, except that an array of 0/1 values of another length (flags of the wrong length)
+    is refused, and any other guess warns. A string is parsed as JSON (our writer stores list
+    attributes that way).
     """
     if isinstance(value, (bytes, np.bytes_)):
         value = value.decode("utf-8")
@@ -156,13 +170,31 @@ def marks_from_value(value, n: int):
             value = json.loads(value)
         except json.JSONDecodeError:
             raise FteError(f"marks: not a JSON list of indices: {value[:60]!r}") from None
+    if isinstance(form, (bytes, np.bytes_)):
+        form = form.decode("utf-8")
+    if form not in (None, "flags", "indices"):
+        raise input_error(source, "form", f"{form!r}, expected 'flags' or 'indices'")
     m = np.asarray(value)
     if m.ndim == 0:
         m = m.reshape(1)
     if m.ndim == 2 and m.shape[1] == 1:
         m = m[:, 0]
+    if form == "flags":
+        if m.ndim != 1 or len(m) != n:
+            raise input_error(source, None, f"per-step flags of length {len(m)}, expected one per sample ({n})")
+        return m != 0
+    if form == "indices":
+        return m
     if m.ndim == 1 and len(m) == n and m.dtype.kind in "biuf":
         return m != 0
+    if m.ndim == 1 and len(m) > 1 and m.dtype.kind in "biuf" and (
+            m.dtype == bool or (set(np.unique(m).tolist()) <= {0, 1} and np.any(m == 0))):
+        raise input_error(source, None, f"looks like per-step flags (0/1 values) but has {len(m)} entries for a "
+                                        f"demo of {n} samples; store one flag per sample, or split indices with the "
+                                        "attribute form='indices'")
+    if m.ndim == 1 and len(m) > 0:
+        warnings.warn(f"{source}: {len(m)} values for a demo of {n} samples, read as split indices; {hint}",
+                      stacklevel=2)
     return m
 
 
@@ -242,12 +274,13 @@ def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *
         marks = None
         for name in ("marks", "mark"):
             if name in obs:
-                marks = marks_from_value(read_dataset(obs, name, src, f"{base}/{name}"), n)
+                marks = marks_from_value(read_dataset(obs, name, src, f"{base}/{name}"), n,
+                                         form=obs[name].attrs.get("form"), source=f"{src} {base}/{name}")
                 break
         else:
             if "segment_marks" in grp.attrs:
                 try:
-                    marks = marks_from_value(grp.attrs["segment_marks"], n)
+                    marks = marks_from_value(grp.attrs["segment_marks"], n, form="indices")
                 except FteError as e:
                     raise input_error(src, f"data/{key}.attrs[segment_marks]", str(e)) from None
 
@@ -451,7 +484,9 @@ class TeleopH5Writer(StagedWriter):
             act = as2d(actions, "actions", ACTION_DIM).astype(np.float32)
             if len(act) != n:
                 raise input_error(where, "actions", f"length {len(act)} does not match the {n} timestamps")
-        mk = marks_to_indices(marks_from_value(marks, n) if marks is not None else None, n, source=f"{where}: marks")
+        mform = None if marks is None or np.ndim(marks) != 1 or len(marks) == n else "indices"  # the caller's indices
+        mk = marks_to_indices(marks_from_value(marks, n, form=mform) if marks is not None else None, n,
+                              source=f"{where}: marks")
 
         comp = {"compression": self.compression} if self.compression else {}
         grp = self._data.create_group(key)
@@ -466,11 +501,11 @@ class TeleopH5Writer(StagedWriter):
             obs.create_dataset(name, data=im, chunks=(1,) + im.shape[1:], **comp)
         if mk:
             if np.any(np.diff(mk) == 1):
-                obs.create_dataset("marks", data=np.asarray(mk, dtype=np.int64))
+                obs.create_dataset("marks", data=np.asarray(mk, dtype=np.int64)).attrs["form"] = "indices"
             else:
                 flags = np.zeros(n, dtype=np.uint8)
                 flags[list(mk)] = 1
-                obs.create_dataset("marks", data=flags, **comp)
+                obs.create_dataset("marks", data=flags, **comp).attrs["form"] = "flags"
         grp.create_dataset("actions", data=actions_from_poses(p, q, g[:, 0]) if act is None else act, **comp)
         grp.attrs["num_samples"] = n
         _set_attrs(grp, attrs, where)
