@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import _metric_reference as R  # tests/_metric_reference.py
@@ -137,3 +138,63 @@ def test_align_command(tmp_path, capsys):
     np.testing.assert_allclose(t.rotation, true.rotation, atol=2e-3)
     np.testing.assert_allclose(t.translation, true.translation, atol=2e-3)
     assert "wrote" in capsys.readouterr().out
+
+
+def test_every_option_and_positional_has_help():
+    from fte.cli import EXAMPLE_NAMES, build_parser
+    from fte.examples import list_examples
+
+    assert tuple(sorted(EXAMPLE_NAMES)) == tuple(sorted(e.name for e in list_examples()))
+    parser = build_parser()
+    missing = []
+
+    def walk(p, name):
+        for act in p._actions:
+            if act.help is None and not isinstance(act, argparse._SubParsersAction):
+                missing.append(f"{name} {'/'.join(act.option_strings) or act.dest}")
+            if isinstance(act, argparse._SubParsersAction):
+                for sub_name, sub in act.choices.items():
+                    walk(sub, f"{name} {sub_name}")
+
+    walk(parser, "fte")
+    assert not missing, missing
+    help_text = parser.fte_commands["synth"].format_help()
+    assert all(n in help_text for n in EXAMPLE_NAMES)
+
+
+def test_option_mistakes_exit_1_with_the_commands_usage(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["synth", "--exmaple", "write-a", "--out", "x"])
+    err = capsys.readouterr().err
+    assert e.value.code == 1
+    assert err.startswith("usage: fte synth") and "did you mean --example?" in err
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--example", "write-a"])  # --out missing
+    err = capsys.readouterr().err
+    assert e.value.code == 1 and err.startswith("usage: fte bench") and "--out" in err.splitlines()[-1]
+
+
+def test_eval_reports_collisions_of_a_scene_task(tmp_path, capsys):
+    # fte eval with --task builds the task scene and measures collided/min_clearance as synthesis
+    # does: on the demos fte synth wrote (full rate: no dataset), the two agree.
+    import yaml
+
+    from fte.examples import write_example
+
+    task = write_example("push-pick-place", tmp_path / "ex", scene_assets=False)
+    cfg = yaml.safe_load(task.read_text())
+    cfg["output"]["formats"] = []
+    task.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    out = tmp_path / "out"
+    assert main(["synth", str(task), "--out", str(out), "--num-demos", "8", "--no-avoid", "--no-render",
+                 "--no-plots", "--no-report", "--quiet"]) == 0
+    synth = json.loads((out / "metrics.json").read_text())
+    assert main(["eval", str(out / "demos.h5"), "--expert", str(task.parent / "expert.h5"), "--task", str(task),
+                 "--out", str(tmp_path / "m.json"), "--quiet"]) == 0
+    ev = json.loads((tmp_path / "m.json").read_text())
+    assert "min_clearance" in ev["summary"] and "collision_rate" in ev
+    a = np.array([r["min_clearance"] for r in synth["per_demo"]])
+    b = np.array([r["min_clearance"] for r in ev["per_demo"]])
+    np.testing.assert_allclose(b, a, atol=2e-3)  # float32 storage of the positions
+    assert any(r["collided"] for r in synth["per_demo"])  # the test sees collisions
+    assert [r["collided"] for r in ev["per_demo"]] == [r["collided"] for r in synth["per_demo"]]

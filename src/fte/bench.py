@@ -63,7 +63,10 @@ def bench_table(results: dict) -> str:
     lines.append("| time per demo [ms] | " + " | ".join(_fmt(results["methods"][m]["time_per_demo_s"] * 1e3)
                                                      for m in methods) + " |")
     if "speedup" in results:
-        lines.append("| FTE speed-up (time per demo) | " + " | ".join(
+        # results["speedup"][m] is m's time per demo over the reference's: a time ratio, so it is
+        # labelled as one (0.46x under fte means fte takes 0.46 of fte-oa's time, i.e. is faster).
+        ref = results.get("speedup_reference", "fte-oa")
+        lines.append(f"| time per demo relative to {ref} (lower is faster) | " + " | ".join(
             _fmt(results["speedup"].get(m, 1.0)) + "×" for m in methods) + " |")
     return "\n".join(lines) + "\n"
 
@@ -144,7 +147,8 @@ def run_bench(
         Path(tmp).write_text(json.dumps(results, indent=1))
     with atomic_path(out / "bench.md") as tmp:
         Path(tmp).write_text(f"# fte bench: {cfg.name}, {n} demos per method, seed {seed}\n\n{table}\n"
-                             f"Speed-up: time per demo of each method over {ref}'s.\n")
+                             f"Time ratios: each method's time per demo divided by {ref}'s (below 1: faster "
+                             f"than {ref}; above 1: slower).\n")
     if plots:
         from .plots import plot_bench_bars, plot_bench_overlays
 

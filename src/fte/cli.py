@@ -24,8 +24,31 @@ _EPILOG = """examples:
 """
 
 
+#: The built-in examples (fte.examples; tests/test_cli checks they agree), named here so that
+#: ``--help`` imports nothing heavy.
+EXAMPLE_NAMES = ("push-pick-place", "sweep", "write-a")
+_EXAMPLE_HELP = f"use a built-in example instead of TASK.yaml: {', '.join(EXAMPLE_NAMES)}"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake exits 1 (as every fte error does) with this command's usage."""
+
+    def error(self, message: str):  # noqa: D102
+        self.print_usage(sys.stderr)
+        cmd = self.prog.removeprefix("fte").strip()
+        print(f"fte: error: {cmd + ': ' if cmd else ''}{message}", file=sys.stderr)
+        sys.exit(1)
+
+
+def _out_path(value: str) -> Path:
+    # Path("") is "."; an empty --out must not mean the current folder.
+    if not value.strip():
+        raise argparse.ArgumentTypeError("an empty path; give a folder name")
+    return Path(value)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="fte",
         description="Follow-The-Expert: synthesize expert-faithful demonstrations from one demo (and a 3DGS scene).",
         epilog=_EPILOG,
@@ -38,13 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     exs = ex.add_subparsers(dest="example_command", metavar="ACTION")
     exs.add_parser("list", help="list the built-in examples")
     w = exs.add_parser("write", help="write an example's expert demo, scene assets and task config into DIR")
-    w.add_argument("name", metavar="NAME")
-    w.add_argument("dir", metavar="DIR", type=Path)
+    w.add_argument("name", metavar="NAME", help=f"the example: {', '.join(EXAMPLE_NAMES)}")
+    w.add_argument("dir", metavar="DIR", type=_out_path, help="folder to write task.yaml, expert.h5 and scene assets into")
 
     s = sub.add_parser("synth", help="synthesize demonstrations for a task (or a built-in example)")
     s.add_argument("task", nargs="?", type=Path, metavar="TASK.yaml", help="task config file")
-    s.add_argument("--example", metavar="NAME", help="use a built-in example instead of TASK.yaml")
-    s.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    s.add_argument("--example", metavar="NAME", choices=EXAMPLE_NAMES, help=_EXAMPLE_HELP)
+    s.add_argument("--out", required=True, type=_out_path, metavar="DIR", help="output directory")
     s.add_argument("--num-demos", type=int, metavar="N", help="number of demos (default: the config's, 256)")
     s.add_argument("--seed", type=int, metavar="S", help="run seed (default: the config's, 0)")
     s.add_argument("--batch-size", type=int, metavar="B", help="rollouts per batch (does not change results)")
@@ -68,28 +91,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--compare-oa", action="store_true",
                    help="also run with avoidance switched the other way and report both in metrics.json")
     s.add_argument("--quiet", action="store_true", help="no progress output")
+    s.add_argument("--no-report", action="store_true", help="do not write report.html")
 
     bn = sub.add_parser("bench", help="run FTE and the baselines on the same samples and compare them")
     bn.add_argument("task", nargs="?", type=Path, metavar="TASK.yaml", help="task config file")
-    bn.add_argument("--example", metavar="NAME", help="use a built-in example instead of TASK.yaml")
-    bn.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    bn.add_argument("--example", metavar="NAME", choices=EXAMPLE_NAMES, help=_EXAMPLE_HELP)
+    bn.add_argument("--out", required=True, type=_out_path, metavar="DIR", help="output directory")
     bn.add_argument("--num-demos", type=int, metavar="N", help="demos per method (default: the config's, 256)")
-    bn.add_argument("--seed", type=int, metavar="S")
+    bn.add_argument("--seed", type=int, metavar="S", help="run seed (default: the config's, 0)")
     bn.add_argument("--methods", nargs="+", choices=["fte", "fte-oa", "planner", "trajopt"],
                     default=["fte", "fte-oa", "trajopt", "planner"], help="methods to run")
     bn.add_argument("--planner-obstacles", action="store_true", help="the planner plans against the density field")
-    bn.add_argument("--no-plots", action="store_true")
-    bn.add_argument("--quiet", action="store_true")
+    bn.add_argument("--no-plots", action="store_true", help="skip the figures")
+    bn.add_argument("--quiet", action="store_true", help="no progress output")
+    bn.add_argument("--no-report", action="store_true", help="do not write report.html")
 
     e = sub.add_parser("eval", help="metrics of any teleop-HDF5 demo file against the expert")
-    e.add_argument("demos", type=Path, metavar="DEMOS.h5")
+    e.add_argument("demos", type=Path, metavar="DEMOS.h5", help="demos to measure (teleop HDF5, e.g. a demos.h5)")
     e.add_argument("--expert", required=True, type=Path, metavar="EXPERT", help="expert demo (h5/npz/csv)")
     e.add_argument("--demo-key", metavar="KEY", help="which demo of the expert file")
-    e.add_argument("--task", type=Path, metavar="TASK.yaml", help="task config (for the writing plane)")
+    e.add_argument("--task", type=Path, metavar="TASK.yaml",
+                   help="task config (the writing plane; with a scene also collided and min_clearance)")
     e.add_argument("--out", type=Path, metavar="FILE", help="write the metrics JSON here (default: print a summary)")
     e.add_argument("--n-samples", type=int, default=200, help="time-normalised samples for DTW (default 200)")
     e.add_argument("--band", type=float, default=None, help="Sakoe-Chiba band as a fraction of the length")
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--quiet", action="store_true", help="no progress output")
 
     al = sub.add_parser("align", help="align a 3DGS scene to the robot frame (ICP, optionally with scale)")
     al.add_argument("scene", type=Path, metavar="SCENE", help="the splat (.ply, .splat, .spz)")
@@ -102,12 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     al.add_argument("--max-correspondence-m", type=float, default=None, help="ignore pairs farther apart than this")
 
     g = sub.add_parser("segment", help="print and draw the segments of a demo")
-    g.add_argument("demo", type=Path, metavar="DEMO")
-    g.add_argument("--demo-key", metavar="KEY")
+    g.add_argument("demo", type=Path, metavar="DEMO", help="the demo file (teleop/robomimic HDF5, NPZ or CSV)")
+    g.add_argument("--demo-key", metavar="KEY", help="which demo of an HDF5 file (default: the first)")
     g.add_argument("--task", type=Path, metavar="TASK.yaml", help="use this config's segmentation settings and labels")
     g.add_argument("--no-marks", action="store_true", help="ignore operator marks (split at gripper events)")
     g.add_argument("--pause-min-s", type=float, help="also split at pauses longer than this")
     g.add_argument("--plot", type=Path, metavar="PNG", help="also draw the segments into this PNG")
+    p.fte_commands = dict(sub.choices)  # for the usage of a mistake after the command name
     return p
 
 
@@ -126,21 +153,48 @@ def _cmd_example(a) -> int:
     raise FteError("fte example: choose 'list' or 'write NAME DIR'")
 
 
-def _cmd_synth(a) -> int:
-    from .examples import write_example
-    from .pipeline import SynthRequest, run_synth
+def _validate_synth(a):
+    """Every argument, the config, the expert and the scene header of ``fte synth``, before any work or file."""
+    from .pipeline import SynthRequest
+    from .preflight import check_synth
 
     if (a.task is None) == (a.example is None):
         raise FteError("fte synth: give either TASK.yaml or --example NAME")
-    # Every option is checked before anything is written.
     request = SynthRequest(num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
                            include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
                            compare_oa=a.compare_oa, render=a.render, formats=tuple(a.formats),
                            renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles)
+    cfg, expert = _task_of(a)
+    check_synth(cfg, cfg.synth.num_demos if a.num_demos is None else a.num_demos, a.out, expert=expert)
+    return request
+
+
+def _task_of(a):
+    # The config (and, for an example, the expert in memory) without writing anything.
+    if a.example:
+        from .examples import example_task
+
+        return example_task(a.example, a.out / "example")
+    from .config import load_config
+
+    return load_config(a.task), None
+
+
+def _cmd_synth(a) -> int:
+    from .examples import write_example
+    from .pipeline import run_synth
+
+    request = _validate_synth(a)  # every option is checked before anything is written
     task = a.task
     if a.example:
         task = write_example(a.example, a.out / "example", scene_assets=False)
     res = run_synth(task, a.out, request)
+    if not a.no_report:
+        from .report import write_synth_report
+
+        page = write_synth_report(a.out)
+        if not a.quiet:
+            print(f"wrote {page}")
     if not a.quiet:
         _print_summary(res.summary)
     return 0
@@ -150,15 +204,32 @@ def _cmd_bench(a) -> int:
     from .bench import bench_table, run_bench
     from .examples import write_example
 
-    if (a.task is None) == (a.example is None):
-        raise FteError("fte bench: give either TASK.yaml or --example NAME")
+    _validate_bench(a)
     task = a.task if a.example is None else write_example(a.example, a.out / "example", scene_assets=False)
     results = run_bench(task, a.out, num_demos=a.num_demos, seed=a.seed, methods=tuple(a.methods),
                         planner_obstacles=a.planner_obstacles, quiet=a.quiet, plots=not a.no_plots)
+    if not a.no_report:
+        from .report import write_bench_report
+
+        page = write_bench_report(a.out)
+        if not a.quiet:
+            print(f"wrote {page}")
     if not a.quiet:
         print(bench_table(results))
         print(f"wrote {a.out / 'bench.json'}, {a.out / 'bench.md'}")
     return 0
+
+
+def _validate_bench(a) -> None:
+    """The arguments, config and expert of ``fte bench``, before any work or file."""
+    from .pipeline import SynthRequest
+    from .preflight import check_synth
+
+    if (a.task is None) == (a.example is None):
+        raise FteError("fte bench: give either TASK.yaml or --example NAME")
+    SynthRequest(num_demos=a.num_demos, seed=a.seed)  # the same ranges as synth
+    cfg, expert = _task_of(a)
+    check_synth(cfg, cfg.synth.num_demos if a.num_demos is None else a.num_demos, a.out, expert=expert)
 
 
 def _print_summary(summary: dict) -> None:
@@ -239,10 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     # small shared machines (40 us with PASSIVE); the command owns its process, so it sets it.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
-    a = parser.parse_args(argv)
+    a, extra = parser.parse_known_args(argv)
+    if extra:
+        _unknown_arguments(parser, a, extra)
     if a.command is None:
         parser.print_help()
-        return 2
+        return 1
     if getattr(a, "quiet", False):
         warnings.simplefilter("ignore")
     try:
@@ -254,6 +327,28 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fte: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of our output went away (`fte segment X | head -1`): stop quietly, and keep
+        # Python from complaining again when it flushes stdout at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+
+
+def _unknown_arguments(parser, a, extra: list[str]) -> None:
+    """Report unknown arguments with the usage of the command they were given to, and a close match."""
+    import difflib
+
+    sub = parser.fte_commands.get(a.command, parser) if a.command else parser
+    if a.command == "example" and getattr(a, "example_command", None):
+        sub = sub._subparsers._group_actions[0].choices.get(a.example_command, sub)
+    options = [o for act in sub._actions for o in act.option_strings]
+    hints = []
+    for x in extra:
+        close = difflib.get_close_matches(x.split("=")[0], options, n=1, cutoff=0.6) if x.startswith("-") else []
+        if close:
+            hints.append(f"{x}: did you mean {close[0]}?")
+    sub.error(f"unrecognized arguments: {' '.join(extra)}" + (f" ({'; '.join(hints)})" if hints else ""))
 
 
 if __name__ == "__main__":  # pragma: no cover

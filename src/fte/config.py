@@ -333,8 +333,12 @@ def read_yaml(path: Path | str, what: str = "task config YAML"):
         raise FteError(f"{path}: a binary file (NUL bytes), expected a {what}")
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        raise FteError(f"{path}: not valid YAML: {e.problem}{where}") from None
     except yaml.YAMLError as e:
-        raise FteError(f"{path}: not valid YAML: {e}") from None
+        raise FteError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
 
 
 def load_config(path: Path | str) -> TaskConfig:

@@ -23,11 +23,12 @@ from .io.teleop_h5 import list_demo_keys, read_teleop_h5
 from .methods import METHODS, SynthResult, synthesize_method
 from .motion.segment import segment
 from .motion.skill import SkillModel, fit
+from .preflight import check_synth
 from .progress import Reporter
 from .task.outputs import FORMATS, OutputPlan, write_outputs
 from .task.plan import plan_task
 
-__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method"]
+__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "scene_collisions", "SynthRequest", "SynthOutputs", "resolve_method"]
 
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
@@ -179,6 +180,7 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     seed = plan.seed if rq.seed is None else int(rq.seed)
     fmts = tuple(dict.fromkeys(list(cfg.output.formats) + list(rq.formats)))
     keep_expert = bool(cfg.synth.include_expert if rq.include_expert is None else rq.include_expert)
+    check_synth(cfg, n, out_dir)  # before any work or file
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -283,6 +285,41 @@ def batch_metrics(cfg: TaskConfig, demo: Demo, res: SynthResult) -> dict:
         per["collided"] = b.extras["collided"].astype(bool)
         per["min_clearance"] = b.extras["clearance"]
     return per
+
+
+def scene_collisions(cfg: TaskConfig, model: SkillModel, scene, positions: list[np.ndarray],
+                     bounds: list[np.ndarray], object_poses: list[dict | None]) -> dict:
+    """``collided`` and ``min_clearance`` of demos read from a file, as synthesis measures them.
+
+    The same obstacle layers and per-segment exclusions as synthesis (:func:`fte.plan.avoid_context`,
+    :func:`fte.motion.skill.collision_extras`), with each demo's recorded object poses.
+
+    Parameters
+    ----------
+    cfg : TaskConfig (with a scene)
+    model : SkillModel of the expert (its segments decide the exclusions)
+    scene : TaskScene of ``cfg``
+    positions : list of (T_i, 3) arrays, m, robot base frame
+    bounds : list of (K+1,) int arrays, each demo's segment boundaries (sample indices)
+    object_poses : list of dict name -> (4, 4), or None (the config's poses)
+
+    Returns
+    -------
+    dict with ``collided`` (N,) bool and ``min_clearance`` (N,) ``rho_th - max rho``.
+    """
+    from .motion.skill import collision_extras
+    from .plan import avoid_context
+
+    plan = plan_task(cfg)
+    base = {nm: oc.pose.matrix() for nm, oc in cfg.objects.items()}
+    col, clr = [], []
+    for p, b, op in zip(positions, bounds, object_poses):
+        poses = {nm: np.asarray((op or {}).get(nm, m), dtype=np.float64)[None] for nm, m in base.items()}
+        ctx = avoid_context(plan, model, scene, poses)
+        ex = collision_extras(np.asarray(p, dtype=np.float64)[None], np.asarray(b, dtype=np.int64), ctx)
+        col.append(bool(ex["collided"][0]))
+        clr.append(float(ex["clearance"][0]))
+    return {"collided": np.array(col, dtype=bool), "min_clearance": np.array(clr)}
 
 
 def make_plots(plot_dir: Path, cfg: TaskConfig, demo: Demo, model: SkillModel, res: SynthResult, per: dict,
@@ -398,9 +435,36 @@ def run_eval(
         per = demo_metrics(expert.pos, expert.quat_xyzw, [d.pos for d in demos], [d.quat_xyzw for d in demos],
                            writing=writing, expert_plane_pose=e0, demo_plane_poses=dposes,
                            n_samples=n_samples, band=band, **kw)
+    extra = {}
+    if cfg is not None and cfg.scene is not None:
+        per.update(_eval_collisions(cfg, expert, demos, attrs, rep))
+        extra = {"collision_rate": float(np.mean(per["collided"])), "rho_th": cfg.avoid.rho_th}
     report = metrics_report(per, keys=keys, demos=str(demos_path), expert=str(expert_path), n_samples=n_samples,
-                            band=band)
+                            band=band, **extra)
     if out is not None:
         with atomic_path(out) as tmp:
             Path(tmp).write_text(json.dumps(report, indent=1))
     return report
+
+
+def _eval_collisions(cfg: TaskConfig, expert: Demo, demos: list[Demo], attrs: list[dict], rep) -> dict:
+    # The task's scene and expert model decide layers and exclusions; each demo's recorded
+    # boundaries and object poses (files written by fte), else the expert's boundaries mapped by
+    # time and the config's poses.
+    from .task.scene import build_task_scene
+
+    with rep.stage("building the task scene for the collision metric"):
+        _, model = prepare(cfg)
+        scene = build_task_scene(cfg)
+    eb = np.asarray(model.bounds, dtype=np.float64)
+    bounds, poses = [], []
+    for d, a in zip(demos, attrs):
+        if "fte_segment_bounds" in a:
+            bounds.append(_attr_array(a["fte_segment_bounds"]).astype(np.int64))
+        else:
+            bounds.append(np.round((eb - eb[0]) / max(eb[-1] - eb[0], 1) * (d.n - 1)).astype(np.int64))
+        op = a.get("fte_object_poses")
+        op = json.loads(op) if isinstance(op, (str, bytes)) else None
+        poses.append(op)
+    with rep.stage(f"collision metric of {len(demos)} demos"):
+        return scene_collisions(cfg, model, scene, [d.pos for d in demos], bounds, poses)

@@ -14,7 +14,7 @@ from typing import Callable
 from ..errors import FteError
 from . import push_pick_place, sweep, write_a
 
-__all__ = ["Example", "list_examples", "get_example", "write_example"]
+__all__ = ["Example", "list_examples", "get_example", "write_example", "example_task"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,17 @@ def _plain(x):
     if isinstance(x, np.generic):
         return x.item()
     return x
+
+
+def example_task(name: str, directory: Path | str):
+    """Example ``name``'s task config (as if written into ``directory``) and expert demo, in memory.
+
+    What :func:`write_example` would write, for checking a run before anything is written.
+    """
+    from ..config import config_from_dict
+
+    ex = get_example(name)
+    return config_from_dict(_plain(ex.config()), base_dir=Path(directory), source=f"example {name}"), ex.expert()
 
 
 def write_example(name: str, directory: Path | str, *, scene_assets: bool = True) -> Path:

@@ -50,6 +50,8 @@ def _captured_scene(cfg: TaskConfig) -> ObjectScene:
     if not path.is_file():
         raise FteError(f"scene.source: no such file {path}")
     scene = read_scene(path)
+    if scene.n == 0:
+        raise FteError(f"scene.source: {path} holds no Gaussians; rendering and obstacle avoidance need a scene")
     if sc.transform is not None:
         scene = transform_scene(scene, load_transform(cfg.resolve(sc.transform)))
     poses = {nm: oc.pose.matrix() for nm, oc in cfg.objects.items()}

@@ -1,0 +1,1 @@
+"""report.html: one self-contained page of a run (synth or bench) that opens offline."""
