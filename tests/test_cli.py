@@ -158,8 +158,8 @@ def test_every_option_and_positional_has_help():
 
     walk(parser, "fte")
     assert not missing, missing
-    help_text = parser.fte_commands["synth"].format_help()
-    assert all(n in help_text for n in EXAMPLE_NAMES)
+    ex_help = next(a.help for a in parser.fte_commands["synth"]._actions if "--example" in a.option_strings)
+    assert all(n in ex_help for n in EXAMPLE_NAMES)
 
 
 def test_option_mistakes_exit_1_with_the_commands_usage(capsys):

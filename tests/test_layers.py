@@ -31,7 +31,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.cli", "fte"),                                                        # the command, the lazy root
 ]
 # Only these read the task config (import fte.config).
-CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.cli")
+CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.preflight", "fte.cli")
 
 
 def _module_name(path: Path) -> str:

@@ -224,6 +224,9 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     keys = [f"demo_{i + (1 if keep_expert else 0)}" for i in range(n)]
     extra = {}
     if scene is not None:
+        ref = scene_collisions(cfg, model, scene, [demo.pos], [np.asarray(model.bounds)], [None])
+        extra["expert_reference"] = {"min_clearance": float(ref["min_clearance"][0]),
+                                     "collided": float(ref["collided"][0])}
         extra["obstacle_avoidance"] = oa_on
         extra["collision_rate"] = float(np.mean(per["collided"]))
         extra["rho_th"] = cfg.avoid.rho_th

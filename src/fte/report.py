@@ -1,1 +1,346 @@
-"""report.html: one self-contained page of a run (synth or bench) that opens offline."""
+"""report.html: one self-contained page of a run (``fte synth`` or ``fte bench``) that opens offline.
+
+The page is built from what the run wrote (metrics.json or bench.json, plots/, demos.h5 and, when
+rendered, the dataset images), so it can also be rebuilt later: :func:`write_synth_report`,
+:func:`write_bench_report`. Images are embedded as base64 PNG and the preview as a base64 H.264
+MP4, so the one file can be mailed or opened from anywhere without a server or network.
+
+A synth report holds: the run summary (task, method, seed, fte version, counts, timings,
+outputs), the metrics table with the expert as the reference (the expert measured against itself:
+DTW, goal and writing error 0; its own clearance when the task has a scene), the overlay plots,
+the per-demo histograms, the worst demos by DTW and by clearance (keys in demos.h5 and their
+paths drawn against the expert), per-camera contact sheets and an MP4 preview of a few rendered
+demos. A bench report holds the method comparison (table, bar chart, paths of every method).
+A small script marks ``<body data-images=... data-video=...>`` once the page has loaded, which
+the browser test reads.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FteError
+from .io.atomic import atomic_path
+
+__all__ = ["write_synth_report", "write_bench_report", "preview_mp4"]
+
+
+def _version() -> str:
+    # The package root sits above this layer; the installed distribution says the same.
+    try:
+        from importlib.metadata import version
+
+        return version("follow-the-expert")
+    except Exception:  # noqa: BLE001 (run from a source tree without installing)
+        return "unknown"
+
+_CSS = """
+body{font:14px/1.45 system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#1b1f24}
+h1{font-size:22px;margin:8px 0 4px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid #d0d7de;padding-bottom:4px}
+table{border-collapse:collapse;margin:6px 0}td,th{border:1px solid #d0d7de;padding:3px 8px;text-align:right}
+th{background:#f6f8fa}td:first-child,th:first-child{text-align:left}.muted{color:#57606a}
+img{max-width:100%;border:1px solid #eaeef2;margin:4px 0}.grid{display:grid;grid-template-columns:1fr 1fr;gap:8px}
+video{max-width:100%;background:#000}code{background:#f6f8fa;padding:1px 4px}
+"""
+
+_CHECK = """<script>
+(function(){
+  var b=document.body;
+  function mark(){var im=[].slice.call(document.images);
+    b.dataset.images=im.filter(function(i){return i.complete&&i.naturalWidth>0;}).length+'/'+im.length;}
+  window.addEventListener('load',mark);
+  var v=document.querySelector('video');
+  if(!v){b.dataset.video='none';return;}
+  b.dataset.video='loading';
+  v.addEventListener('loadedmetadata',function(){b.dataset.video='ok';});
+  v.addEventListener('error',function(){b.dataset.video='error';});
+})();
+</script>"""
+
+# metric key -> (label, scale to the shown unit)
+_METRICS = {
+    "dtw_pos_m": ("DTW position [mm]", 1e3),
+    "dtw_ori_rad": ("DTW orientation [deg]", float(np.degrees(1.0))),
+    "goal_err_pos_m": ("goal error, worst segment [mm]", 1e3),
+    "goal_err_ori_rad": ("goal error orientation [deg]", float(np.degrees(1.0))),
+    "writing_error": ("writing error", 1.0),
+    "collided": ("collided [share]", 1.0),
+    "min_clearance": ("min clearance (rho_th - rho)", 1.0),
+}
+
+
+def _esc(x) -> str:
+    return html.escape(str(x))
+
+
+def _png_uri(data: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def _img(path: Path, alt: str) -> str:
+    return f'<img alt="{_esc(alt)}" src="{_png_uri(Path(path).read_bytes())}">'
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    v = float(v)
+    return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.3e}"
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    h = "".join(f"<th>{_esc(c)}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _page(title: str, sections: list[tuple[str, str, str]]) -> str:
+    nav = " · ".join(f'<a href="#{sid}">{_esc(name)}</a>' for sid, name, _ in sections)
+    body = "".join(f'<section id="{sid}"><h2>{_esc(name)}</h2>{content}</section>' for sid, name, content in sections)
+    return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_esc(title)}</title>"
+            f"<style>{_CSS}</style></head><body><h1>{_esc(title)}</h1><p class=\"muted\">{nav}</p>{body}"
+            f"<p class=\"muted\">written by fte {_version()} on {time.strftime('%Y-%m-%d %H:%M')}</p>"
+            f"{_CHECK}</body></html>")
+
+
+def _write(out: Path, page: str) -> Path:
+    dst = out / "report.html"
+    with atomic_path(dst) as tmp:
+        Path(tmp).write_text(page, encoding="utf-8")
+    return dst
+
+
+def _summary_rows(m: dict) -> list[list]:
+    o = m.get("outputs", {})
+    rows = [["task", _esc(m.get("task", ""))], ["method", _esc(m.get("method", ""))], ["seed", _esc(m.get("seed"))],
+            ["fte version", _version()], ["demos", _esc(m.get("num_demos"))],
+            ["segments", _esc(m.get("num_segments"))], ["expert", f"<code>{_esc(m.get('expert', ''))}</code>"],
+            ["synthesis wall time", f"{m.get('synthesis_wall_time_s', 0):.3f} s "
+                                    f"({m.get('synthesis_time_per_demo_s', 0) * 1e3:.3f} ms per demo)"],
+            ["total wall time", f"{m.get('total_wall_time_s') or 0:.1f} s"]]
+    if "collision_rate" in m:
+        rows.append(["collision rate", f"{m['collision_rate']:.1%} (obstacle avoidance "
+                                       f"{'on' if m.get('obstacle_avoidance') else 'off'}, rho_th {m.get('rho_th')})"])
+    if o.get("cameras"):
+        rows.append(["cameras", _esc(", ".join(o["cameras"])) + f" at {o.get('rate_hz')} Hz"])
+    files = [Path(o[k]).name for k in ("demos_h5", "dp_zarr", "lerobot") if k in o]
+    rows.append(["outputs", _esc(", ".join(files + ["metrics.json", "plots/"]))])
+    if "compare_oa" in m:
+        c = m["compare_oa"]
+        rows.append(["compare avoidance", f"collision rate on {c['oa_on']['collision_rate']:.1%}, off "
+                                          f"{c['oa_off']['collision_rate']:.1%}; DTW ratio on/off "
+                                          f"{c['dtw_pos_ratio_on_over_off']:.3f}"])
+    return rows
+
+
+def _metrics_table(m: dict) -> str:
+    ref = m.get("expert_reference", {})
+    rows = []
+    for k, s in m["summary"].items():
+        label, sc = _METRICS.get(k, (k, 1.0))
+        # The expert against itself: DTW, goal and writing error are 0 by definition.
+        e = ref.get(k, 0.0 if k in ("dtw_pos_m", "dtw_ori_rad", "goal_err_pos_m", "goal_err_ori_rad",
+                                    "writing_error") else None)
+        e = None if e is None else float(e) * sc
+        rows.append([_esc(label)] + [_fmt(s[q] * sc) for q in ("mean", "std", "min", "median", "max")] + [_fmt(e)])
+    return _table(["metric", "mean", "std", "min", "median", "max", "expert (reference)"], rows)
+
+
+def _worst(m: dict, key: str, largest: bool, k: int = 5) -> list[dict]:
+    rows = [r for r in m["per_demo"] if key in r]
+    rows.sort(key=lambda r: r[key], reverse=largest)
+    return rows[:k]
+
+
+def _worst_paths_png(demos_h5: Path, expert_pos: np.ndarray | None, groups: dict[str, list[str]]) -> bytes | None:
+    """Top views of the worst demos' paths against the expert, one panel per ranking."""
+    import h5py
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not demos_h5.is_file():
+        return None
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.2 * len(groups), 4.2), squeeze=False)
+    with h5py.File(demos_h5, "r") as f:
+        for ax, (title, keys) in zip(axes[0], groups.items()):
+            if expert_pos is not None:
+                ax.plot(expert_pos[:, 0], expert_pos[:, 1], "k-", lw=2.2, label="expert")
+            for key in keys:
+                p = f[f"data/{key}/obs/eef_pos"][()]
+                ax.plot(p[:, 0], p[:, 1], lw=1.2, label=key)
+            ax.set_title(title, fontsize=10)
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _episode_frames(out: Path, m: dict, n_demos: int) -> list[np.ndarray] | None:
+    """Frames of the first ``n_demos`` rendered demos, cameras side by side, from demos.h5 or the zarr."""
+    import h5py
+
+    cams = m.get("outputs", {}).get("cameras") or []
+    if not cams:
+        return None
+    h5 = out / "demos.h5"
+    if h5.is_file():
+        with h5py.File(h5, "r") as f:
+            keys = [str(k) for k in f["data"].attrs.get("fte_camera_keys", [])]
+            demos = [k for k in sorted(f["data"].keys(), key=lambda s: int(s.split("_")[-1]))
+                     if not f[f"data/{k}"].attrs.get("fte_expert", False)][:n_demos]
+            if keys and demos and all(k in f[f"data/{d}/obs"] for d in demos for k in keys):
+                return [np.concatenate(row, axis=1) for d in demos
+                        for row in zip(*(f[f"data/{d}/obs/{k}"][()] for k in keys))]
+    z = out / "dataset.zarr"
+    if z.is_dir():
+        import zarr
+
+        from .io.image_codecs import register_codecs
+
+        register_codecs()
+        g = zarr.open_group(str(z), mode="r")
+        keys = [k for k in g["data"].array_keys() if k.startswith("rgb_")]
+        keys.sort()
+        ends = np.asarray(g["meta/episode_ends"][:])
+        stop = int(ends[min(n_demos, len(ends)) - 1])
+        imgs = [np.asarray(g[f"data/{k}"][:stop]) for k in keys]
+        return list(np.concatenate(imgs, axis=2))
+    return None
+
+
+def preview_mp4(frames: list[np.ndarray], fps: float) -> bytes:
+    """H.264 MP4 (yuv420p) of RGB frames (H, W, 3) uint8, via PyAV; an odd size is cropped to even."""
+    import av
+
+    h, w = frames[0].shape[:2]
+    h2, w2 = h - h % 2, w - w % 2
+    buf = io.BytesIO()
+    with av.open(buf, "w", format="mp4") as c:
+        st = c.add_stream("libx264", rate=int(round(fps)))
+        st.width, st.height, st.pix_fmt = w2, h2, "yuv420p"
+        st.options = {"crf": "28", "preset": "veryfast"}
+        for fr in frames:
+            for pkt in st.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(fr[:h2, :w2]), format="rgb24")):
+                c.mux(pkt)
+        for pkt in st.encode():
+            c.mux(pkt)
+    return buf.getvalue()
+
+
+def write_synth_report(out_dir: str | Path, *, preview_demos: int = 3) -> Path:
+    """Write ``out_dir/report.html`` for a finished ``fte synth`` run; returns its path.
+
+    Parameters
+    ----------
+    out_dir : the run's output folder (metrics.json, plots/, demos.h5, datasets)
+    preview_demos : how many rendered demos the MP4 preview shows
+    """
+    out = Path(out_dir)
+    mj = out / "metrics.json"
+    if not mj.is_file():
+        raise FteError(f"{mj}: no such file; report.html is written from a finished run's metrics.json")
+    m = json.loads(mj.read_text())
+    plots = out / "plots"
+    sections = [("summary", "Run summary", _table(["", ""], _summary_rows(m))),
+                ("metrics", "Metrics (per demo, against the expert)", _metrics_table(m))]
+    ov = [p for p in ("overlay_3d.png", "overlay_top.png", "collisions_top.png", "letters.png", "segments.png")
+          if (plots / p).is_file()]
+    if ov:
+        sections.append(("overlays", "Paths", "<div class=\"grid\">" + "".join(
+            _img(plots / p, p) for p in ov) + "</div>"))
+    if (plots / "dtw_hist.png").is_file():
+        sections.append(("histograms", "Histograms (DTW, clearance, goal error)", _img(plots / "dtw_hist.png",
+                                                                                       "histograms")))
+    groups, lists = {}, []
+    for key, largest, title in (("dtw_pos_m", True, "largest position DTW"),
+                                ("min_clearance", False, "smallest clearance")):
+        worst = _worst(m, key, largest)
+        if not worst:
+            continue
+        label, sc = _METRICS[key]
+        groups[title] = [str(r["key"]) for r in worst]
+        lists.append(f"<h3>{_esc(title)}</h3>" + _table(
+            ["demo (demos.h5 data/…)", label, "DTW position [mm]", "collided"],
+            [[_esc(r["key"]), _fmt(r[key] * sc), _fmt(r["dtw_pos_m"] * 1e3), _fmt(r.get("collided"))]
+             for r in worst]))
+    if lists:
+        expert = None
+        try:
+            from .io.loaders import load_demo
+
+            expert = load_demo(m["expert"]).pos
+        except Exception:  # noqa: BLE001 (the expert may have moved since the run; paths still show)
+            expert = None
+        png = _worst_paths_png(out / "demos.h5", expert, groups)
+        sections.append(("worst", "Worst demos", "".join(lists) + (
+            f'<img alt="worst demos paths" src="{_png_uri(png)}">' if png else "")))
+    contact = sorted(plots.glob("contact_*.png")) if plots.is_dir() else []
+    if contact:
+        sections.append(("cameras", "Camera contact sheets", "".join(
+            f"<h3>{_esc(p.stem.removeprefix('contact_'))}</h3>{_img(p, p.name)}" for p in contact)))
+    frames = _episode_frames(out, m, preview_demos)
+    if frames:
+        try:
+            mp4 = preview_mp4(frames, m.get("outputs", {}).get("rate_hz") or 10)
+        except ImportError:
+            mp4 = None
+        if mp4:
+            sections.append(("preview", f"Preview: the first {preview_demos} rendered demos", (
+                f'<video controls muted loop playsinline src="data:video/mp4;base64,'
+                f'{base64.b64encode(mp4).decode("ascii")}"></video>'
+                f'<p class="muted">cameras side by side: {_esc(", ".join(m["outputs"]["cameras"]))}; '
+                f'{len(frames)} frames at {m["outputs"].get("rate_hz")} Hz</p>')))
+    return _write(out, _page(f"fte synth: {m.get('task', '')}", sections))
+
+
+def write_bench_report(out_dir: str | Path) -> Path:
+    """Write ``out_dir/report.html`` for a finished ``fte bench`` run (bench.json, plots/); returns its path."""
+    out = Path(out_dir)
+    bj = out / "bench.json"
+    if not bj.is_file():
+        raise FteError(f"{bj}: no such file; report.html is written from a finished bench's bench.json")
+    r = json.loads(bj.read_text())
+    methods = list(r["methods"])
+    summary = [["task", _esc(r["task"])], ["demos per method", _esc(r["num_demos"])], ["seed", _esc(r["seed"])],
+               ["fte version", _version()], ["methods", _esc(", ".join(methods))],
+               ["total wall time", f"{r.get('total_wall_time_s', 0):.1f} s"],
+               ["expert", f"<code>{_esc(r.get('expert', ''))}</code>"]]
+    rows = []
+    keys = [k for k in _METRICS if all(k in r["methods"][mm]["summary"] for mm in methods)]
+    for k in keys:
+        label, sc = _METRICS[k]
+        cells = []
+        for mm in methods:
+            s = r["methods"][mm]["summary"][k]
+            cells.append(_fmt(s["mean"] * sc) if k == "collided" else
+                         _fmt(s["min"] * sc) + " (min)" if k == "min_clearance" else
+                         f"{_fmt(s['mean'] * sc)} ± {_fmt(s['std'] * sc)}")
+        rows.append([_esc(label)] + cells)
+    rows.append(["time per demo [ms]"] + [_fmt(r["methods"][mm]["time_per_demo_s"] * 1e3) for mm in methods])
+    if "speedup" in r:
+        ref = r.get("speedup_reference", "fte-oa")
+        rows.append([_esc(f"time per demo relative to {ref} (lower is faster)")]
+                    + [_fmt(r["speedup"][mm]) + "×" for mm in methods])
+    sections = [("summary", "Run summary", _table(["", ""], summary)),
+                ("methods", "Method comparison (same samples)", _table(["metric"] + methods, rows))]
+    plots = out / "plots"
+    figs = [p for p in ("bench_metrics.png", "bench_paths.png") if (plots / p).is_file()]
+    if figs:
+        sections.append(("plots", "Plots", "".join(_img(plots / p, p) for p in figs)))
+    return _write(out, _page(f"fte bench: {r['task']}", sections))
