@@ -551,3 +551,29 @@ def test_transform_json_round_trip(tmp_path):
     (tmp_path / "neg.json").write_text(json.dumps({"scale": -1.0}))
     with pytest.raises(FteError, match="neg.json.*scale"):
         load_transform(tmp_path / "neg.json")
+
+
+def test_iteration_limit_is_labelled_with_the_last_update():
+    # A good fit stopped by the iteration limit was printed "(not converged)": the summary now says
+    # that the limit stopped it and how far the last update moved the points, which the test
+    # recomputes from the transforms of two runs one iteration apart.
+    from scipy.spatial.transform import Rotation
+
+    from fte.scene.icp import icp
+    from fte.scene.transform import Sim3
+
+    rng = np.random.default_rng(3)
+    tgt = rng.normal(size=(3000, 3)) * [0.3, 0.2, 0.1]
+    r = Rotation.from_euler("xyz", [2.0, -1.0, 3.0], degrees=True)
+    src = r.inv().apply(tgt - [0.01, 0.02, -0.01])
+    init = Sim3(1.0, np.eye(3), np.zeros(3))
+    res = icp(src, tgt, init=init, max_iterations=3, tolerance=0.0, subsample=None)
+    assert not res.converged
+    s = res.summary()
+    assert "not converged" not in s and "iteration limit reached" in s
+    assert f"{res.last_step_m * 1e3:.3g} mm" in s
+    prev = icp(src, tgt, init=init, max_iterations=2, tolerance=0.0, subsample=None)
+    assert res.last_step_m > 0
+    assert res.last_step_m <= np.sqrt(((prev.transform.apply(src) - res.transform.apply(src)) ** 2).sum(1).mean()) + 1e-12
+    full = icp(src, tgt, init=init, subsample=None)
+    assert full.converged and "iteration limit" not in full.summary()

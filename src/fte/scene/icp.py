@@ -109,6 +109,11 @@ class AlignResult:
         The starting transform (the given ``init`` or the coarse search's pick).
     n_source, n_target : int
         Points used (after subsampling / filtering).
+    last_step_m : float
+        RMS move of the source points in the last update, m (NaN for ``small_gicp``). When
+        ``converged`` is False the iteration limit stopped the refinement: a last update far
+        below ``rmse_m`` means the fit had settled (to the noise of the correspondences), not
+        that it failed; ``quality`` judges the fit.
     """
 
     transform: Sim3
@@ -122,13 +127,20 @@ class AlignResult:
     init: Sim3
     n_source: int
     n_target: int
+    last_step_m: float = float("nan")
 
     def summary(self) -> str:
         """One line for logs and the CLI."""
         return (f"rmse {self.rmse_m * 1e3:.2f} mm, inliers {100 * self.inlier_fraction:.1f}% "
                 f"(within {self.inlier_m * 1e3:.1f} mm), {self.iterations} iterations"
-                f"{'' if self.converged else ' (not converged)'}, scale {self.transform.scale:.6g}: "
+                f"{'' if self.converged else self._limit_note()}, scale {self.transform.scale:.6g}: "
                 f"{self.quality}")
+
+    def _limit_note(self) -> str:
+        # Stopping at the iteration limit is not a failed fit: say how much the last update moved.
+        if not np.isfinite(self.last_step_m):
+            return " (iteration limit reached)"
+        return f" (iteration limit reached; the last update moved the points {self.last_step_m * 1e3:.3g} mm)"
 
 
 # --------------------------------------------------------------------------------------
@@ -342,7 +354,8 @@ def _icp_refine(src, target, tree, start: Sim3, *, with_scale, iterations, toler
     (and the history reset), so the safeguarded iteration never does worse than plain ICP
     by more than one extra query.
 
-    Returns (Sim3, iterations, converged). Raises FteError on degenerate correspondences.
+    Returns (Sim3, iterations, converged, last update (RMS point move), m). Raises FteError on
+    degenerate correspondences.
     """
     m = len(target)
     memory = _AA_MEMORY if memory is None else memory
@@ -385,7 +398,7 @@ def _icp_refine(src, target, tree, start: Sim3, *, with_scale, iterations, toler
         spread = float(np.sqrt(((new - new.mean(0)) ** 2).sum(1).mean()))
         g = chart.to_x(float(s_new[0]), r_new[0], t_new[0])
         if step <= tolerance * max(spread, 1e-300):
-            return Sim3(float(s_new[0]), r_new[0], t_new[0]), it, True
+            return Sim3(float(s_new[0]), r_new[0], t_new[0]), it, True, step
         # Compare later iterates on the residual truncated at this iteration's gate.
         tau = float(kept.max()) if len(kept) else np.inf
         e_ref = float(np.mean(np.minimum(d, tau) ** 2))
@@ -407,7 +420,7 @@ def _icp_refine(src, target, tree, start: Sim3, *, with_scale, iterations, toler
             if np.all(np.isfinite(xa)) and np.linalg.norm(xa - g) < 10.0 * max(np.linalg.norm(f), 1e-300):
                 x, mixed = xa, True
     s, r, t = chart.from_x(g_ref if g_ref is not None else x)
-    return Sim3(s, r, t), it, False
+    return Sim3(s, r, t), it, False, step
 
 
 def _signed_permutations() -> np.ndarray:
@@ -675,6 +688,7 @@ def icp(
         start = init
 
     if method == "small_gicp":
+        last = float("nan")
         transform, iters, conv = _small_gicp_refine(src, target, start, max_corr=max_correspondence_m,
                                                     max_iterations=max_iterations, tolerance=tolerance,
                                                     workers=workers)
@@ -688,13 +702,13 @@ def icp(
         # The total stays within max_iterations; the final level keeps a reserve of it.
         total = int(max_iterations)
         reserve = max(1, min(5, total // 2))
-        iters, transform, conv = 0, start, False
+        iters, transform, conv, last = 0, start, False, float("nan")
         for level, k in enumerate(sizes):
             final = level == len(sizes) - 1
             budget = total - iters if final else total - reserve - iters
             if budget <= 0:
                 continue
-            transform, it, conv = _icp_refine(
+            transform, it, conv, last = _icp_refine(
                 src[order[:k]], target, tree, transform, with_scale=with_scale, iterations=budget,
                 tolerance=float(tolerance), max_corr=max_correspondence_m, trim_fraction=float(trim_fraction),
                 robust_k=robust_k, workers=workers)
@@ -711,6 +725,7 @@ def icp(
         reasons.append(f"inlier fraction {frac:.3f} < {poor_inlier_fraction:.3f}")
     return AlignResult(
         transform=transform, rmse_m=rmse, inlier_fraction=frac, iterations=int(iters), converged=conv,
+        last_step_m=float(last),
         quality="good" if not reasons else "poor: " + "; ".join(reasons), poor=bool(reasons),
         inlier_m=float(inlier_m), init=start, n_source=len(src), n_target=len(target),
     )
