@@ -334,11 +334,16 @@ def make_plots(plot_dir: Path, cfg: TaskConfig, demo: Demo, model: SkillModel, r
     objects = {nm: oc.pose.pos for nm, oc in cfg.objects.items() if oc.shape != "none" and nm != "table"}
     bounds = model.bounds - model.bounds[0]
     obstacles = None if scene is None else scene.obstacle_points(max_points=15000)
+    # Boxes and boards with a size are drawn as outlines (at their configured pose), not only named.
+    shapes = {nm: (oc.pose.matrix(), np.asarray(oc.size_m)) for nm, oc in cfg.objects.items()
+              if oc.shape in ("box", "plane") and nm != "table" and np.count_nonzero(oc.size_m) >= 2}
+    objects = {nm: p for nm, p in objects.items() if nm not in shapes}
     figs = [
         P.plot_overlay_3d(plot_dir / "overlay_3d.png", demo.pos, b.pos, bounds, objects=objects, obstacles=obstacles,
+                          shapes=shapes,
                           title=f"{cfg.name}: {b.n} synthesized paths (coloured by segment) and the expert (black)"),
         P.plot_overlay_top(plot_dir / "overlay_top.png", demo.pos, b.pos, bounds, objects=objects, obstacles=obstacles,
-                           title=f"{cfg.name}: top view"),
+                           shapes=shapes, title=f"{cfg.name}: top view"),
     ]
     if "collided" in b.extras:
         runs = [(labels[0], b)] + ([] if other is None else [(labels[1], other.batch)])

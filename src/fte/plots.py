@@ -29,14 +29,44 @@ def _save(fig, path: Path | str) -> Path:
     return path
 
 
-def _draw_paths(ax, expert, demos, bounds, dims, max_demos=256, obstacles=None, objects=None):
+def _draw_shapes(ax, shapes, dims):
+    """Objects with a size (the write-a board, boxes) as outlines: the box's edges in 3D, its footprint in 2D."""
+    if not shapes:
+        return
+    corners = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+    for n, (name, (pose, size)) in enumerate(shapes.items()):
+        pose, size = np.asarray(pose, dtype=float), np.asarray(size, dtype=float)
+        c = (corners * size) @ pose[:3, :3].T + pose[:3, 3]
+        kw = dict(color="tab:purple", lw=1.4, alpha=0.9)
+        if len(dims) == 3:
+            for a in range(8):
+                for b in range(a + 1, 8):
+                    if np.sum(corners[a] != corners[b]) == 1:  # an edge: the corners differ on one axis
+                        ax.plot(*c[[a, b]].T, **kw, label="objects (outline)" if n == 0 and a == 0 and b == 1 else None)
+        else:
+            from scipy.spatial import ConvexHull
+
+            xy = c[:, dims]
+            try:
+                hull = xy[ConvexHull(xy).vertices]
+            except Exception:  # noqa: BLE001 (a flat footprint: draw its bounding segment)
+                hull = xy[[np.argmin(xy[:, 0]), np.argmax(xy[:, 0])]]
+            ax.fill(*hull.T, facecolor="tab:purple", alpha=0.12, edgecolor="tab:purple", lw=1.4,
+                    label="objects (outline)" if n == 0 else None)
+        ax.text(*c.mean(0)[dims], f" {name}", fontsize=8, color="tab:purple")
+
+
+def _draw_paths(ax, expert, demos, bounds, dims, max_demos=256, obstacles=None, objects=None, shapes=None):
     n = len(demos)
     step = max(1, n // max_demos)
     sel = demos[::step]
     alpha = float(np.clip(12.0 / max(len(sel), 1), 0.06, 0.6))
     if obstacles is not None and len(obstacles):
         pts = obstacles[:, dims]
-        ax.scatter(*pts.T, s=0.3, c="0.55", alpha=0.35, linewidths=0, label="obstacles", rasterized=True)
+        # Green and large enough to read under hundreds of paths.
+        ax.scatter(*pts.T, s=2.0 if len(dims) == 3 else 1.2, c="tab:green", alpha=0.45, linewidths=0,
+                   label="obstacles (density field)", rasterized=True)
+    _draw_shapes(ax, shapes, dims)
     # One line collection per segment: hundreds of paths draw in a fraction of a second.
     is3d = len(dims) == 3
     for k in range(len(bounds) - 1):
@@ -63,7 +93,8 @@ def _draw_paths(ax, expert, demos, bounds, dims, max_demos=256, obstacles=None, 
             ax.text(*np.asarray(p)[dims], f" {name}", fontsize=7, color="tab:blue")
 
 
-def plot_overlay_3d(path, expert_pos, demos_pos, bounds, *, title="", obstacles=None, objects=None) -> Path:
+def plot_overlay_3d(path, expert_pos, demos_pos, bounds, *, title="", obstacles=None, objects=None,
+                    shapes=None) -> Path:
     """3D overlay of the expert (black) and synthesized end-effector paths, coloured by segment.
 
     Parameters
@@ -74,11 +105,13 @@ def plot_overlay_3d(path, expert_pos, demos_pos, bounds, *, title="", obstacles=
     obstacles : (M, 3) array, optional
         Points to show (e.g. subsampled Gaussian centres).
     objects : dict name -> (3,) position, optional
+    shapes : dict name -> ((4, 4) pose, (3,) size m), optional
+        Objects drawn as box outlines (a board, a box).
     """
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(projection="3d")
     _draw_paths(ax, np.asarray(expert_pos), np.asarray(demos_pos), np.asarray(bounds), [0, 1, 2],
-                obstacles=obstacles, objects=objects)
+                obstacles=obstacles, objects=objects, shapes=shapes)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
@@ -94,11 +127,11 @@ def plot_overlay_3d(path, expert_pos, demos_pos, bounds, *, title="", obstacles=
 
 
 def plot_overlay_top(path, expert_pos, demos_pos, bounds, *, title="", obstacles=None, objects=None,
-                     dims=(0, 1), labels=("x [m]", "y [m]")) -> Path:
+                     dims=(0, 1), labels=("x [m]", "y [m]"), shapes=None) -> Path:
     """The same overlay seen from above (x-y plane), equal axes."""
     fig, ax = plt.subplots(figsize=(8, 7))
     _draw_paths(ax, np.asarray(expert_pos), np.asarray(demos_pos), np.asarray(bounds), list(dims),
-                obstacles=obstacles, objects=objects)
+                obstacles=obstacles, objects=objects, shapes=shapes)
     ax.set_aspect("equal")
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
@@ -120,6 +153,9 @@ def plot_histograms(path, metrics: dict[str, np.ndarray], *, title="") -> Path:
             ax.legend(fontsize=8)
         ax.set_xlabel(name)
         ax.set_ylabel("demos")
+        from matplotlib.ticker import MaxNLocator
+
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: no 0.5 demos with few demos
     fig.suptitle(title or "per-demo metrics")
     fig.tight_layout()
     return _save(fig, path)
@@ -138,7 +174,7 @@ def plot_segments(path, t, pos, gripper, bounds, *, labels=None, title="") -> Pa
     axes[1].plot(t, speed, color="k")
     axes[1].set_ylabel("speed [m/s]")
     axes[2].plot(t, gripper, color="tab:purple")
-    axes[2].set_ylabel("gripper")
+    axes[2].set_ylabel("gripper\n(0 open, 1 closed)")
     axes[2].set_xlabel("t [s]")
     for k in range(len(bounds) - 1):
         a, b = t[bounds[k]], t[bounds[k + 1]]
@@ -203,7 +239,13 @@ def plot_collisions(path, expert_pos, runs, obstacles=None, *, title="") -> Path
     """
     from matplotlib.collections import LineCollection
 
-    fig, axes = plt.subplots(1, len(runs), figsize=(7 * len(runs), 6.5), squeeze=False)
+    # The figure takes the data's aspect (equal axes), so no empty band is left around the panels.
+    pts = [np.asarray(expert_pos)[:, :2]] + [np.asarray(b.pos)[..., :2].reshape(-1, 2) for _, b in runs]
+    if obstacles is not None and len(obstacles):
+        pts.append(np.asarray(obstacles)[:, :2])
+    ext = np.ptp(np.concatenate(pts), axis=0) + 1e-9
+    panel_h = float(np.clip(4.9 * ext[1] / ext[0], 2.5, 9.0))  # ~4.9 in of a 6 in panel is the axes
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.0 * len(runs), panel_h + 1.2), squeeze=False)
     for ax, (label, b) in zip(axes[0], runs):
         if obstacles is not None and len(obstacles):
             ax.scatter(obstacles[:, 0], obstacles[:, 1], s=0.3, c="tab:green", alpha=0.35, linewidths=0,
@@ -305,6 +347,8 @@ def plot_bench_overlays(path, expert_pos, batches: dict, bounds, *, obstacles=No
         ax.set_aspect("equal")
         ax.autoscale()
         ax.grid(alpha=0.3)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
         ax.set_title(f"{m}" + (f" ({col.mean():.0%} collide)" if "collided" in b.extras else ""))
     fig.suptitle(title or "synthesized paths per method")
     fig.tight_layout()
