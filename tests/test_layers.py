@@ -17,7 +17,7 @@ PKG = SRC / "fte"
 
 # Bottom to top; a module may import its own layer and the layers below. A prefix covers a package.
 LAYERS: list[tuple[str, ...]] = [
-    ("fte.errors", "fte.rotations", "fte.progress", "fte.options", "fte.sh", "fte.extras"),  # base
+    ("fte.errors", "fte.rotations", "fte.progress", "fte.options", "fte.sh", "fte.extras", "fte.jitcache"),  # base
     ("fte.demo", "fte.gaussians"),                                             # plain data
     ("fte.io",),                                                               # files
     ("fte.scene",),                                                            # geometry, density, rendering

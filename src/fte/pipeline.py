@@ -184,6 +184,10 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    from .jitcache import kernels_cached
+
+    if not kernels_cached():
+        rep.info("compiling kernels (first run only; about a minute, cached for later runs) ...")
     with rep.stage(f"loading and fitting {cfg.expert_path.name}"):
         demo, model = prepare(cfg)
     rep.info(f"{model.n_segments} segments, {demo.n} samples over {demo.duration:.1f} s")

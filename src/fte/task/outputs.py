@@ -82,6 +82,13 @@ def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t_src[i - 1] - t_dst) <= np.abs(t_src[i] - t_dst), i - 1, i)
 
 
+def _frame_progress(bar, i: int, n: int):
+    # Progress inside a demo while it renders (a demo takes seconds): "demo 3/8, frame 40/137".
+    if bar is None:
+        return None
+    return lambda k, t_n: bar.set_postfix_str(f"demo {i + 1}/{n}, frame {k}/{t_n}", refresh=k == t_n or k % 5 == 0)
+
+
 def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: OutputPlan, *, scene=None,
                   reporter=None) -> dict:
     """Stream every demo of ``res`` into demos.h5 and the requested datasets.
@@ -186,7 +193,8 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     traj = {nm: v[near] for nm, v in traj.items()}
                     pert = camera_perturbations(renderer.rig, res.perturbations.seed, idx)
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
-                                                     jitter_seed=[res.perturbations.seed, idx, 0x1D])
+                                                     jitter_seed=[res.perturbations.seed, idx, 0x1D],
+                                                     progress=_frame_progress(bar, i, n))
                     images = {k: frames[c] for k, c in zip(keys, cams)} if h5_images else {}
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}

@@ -177,7 +177,8 @@ class DemoRenderer:
         return imgs
 
     def render_episode(self, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: np.ndarray,
-                       object_poses: dict[str, np.ndarray], perturbation=None, jitter_seed=None) -> dict[str, np.ndarray]:
+                       object_poses: dict[str, np.ndarray], perturbation=None, jitter_seed=None,
+                       progress=None) -> dict[str, np.ndarray]:
         """All frames of one demo.
 
         Parameters
@@ -190,6 +191,8 @@ class DemoRenderer:
             This demo's viewpoint change (:func:`camera_perturbations`).
         jitter_seed : int sequence, optional
             Seed of the per-frame jitter stream (cameras with ``jitter``).
+        progress : callable(done, total), optional
+            Called after each frame (all cameras) with the frames done and ``T``.
 
         Returns
         -------
@@ -206,4 +209,6 @@ class DemoRenderer:
                                      perturbation, rng)
             for c, im in zip(self.rig.cameras, imgs):
                 out[c.name][k] = im
+            if progress is not None:
+                progress(k + 1, t_n)
         return out
