@@ -43,7 +43,7 @@ _EXPORTS = {
 # subpackages reachable as attributes after ``import fte`` (fte.scene.render, fte.task, ...)
 _SUBMODULES = {"baselines", "bench", "cli", "config", "demo", "errors", "evaluate", "examples", "io", "methods",
                "metrics", "motion", "options", "pipeline", "plan", "plots", "progress", "rotations", "scene",
-               "task", "gaussians", "sh"}
+               "task", "gaussians", "sh", "preflight", "report", "jitcache"}
 
 __all__ = sorted(_EXPORTS) + ["metrics", "__version__"]
 
