@@ -17,7 +17,7 @@ PKG = SRC / "fte"
 
 # Bottom to top; a module may import its own layer and the layers below. A prefix covers a package.
 LAYERS: list[tuple[str, ...]] = [
-    ("fte.errors", "fte.rotations", "fte.progress", "fte.options", "fte.sh", "fte.extras"),  # base
+    ("fte.errors", "fte.rotations", "fte.progress", "fte.options", "fte.sh", "fte.extras", "fte.jitcache"),  # base
     ("fte.demo", "fte.gaussians"),                                             # plain data
     ("fte.io",),                                                               # files
     ("fte.scene",),                                                            # geometry, density, rendering
@@ -27,11 +27,11 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.plan", "fte.methods", "fte.evaluate", "fte.plots"),                  # typed task plan, every method
     ("fte.config",),                                                           # the task config
     ("fte.task", "fte.examples"),                                              # what reads the config
-    ("fte.pipeline", "fte.bench"),                                             # the jobs
+    ("fte.pipeline", "fte.bench", "fte.preflight", "fte.report"),              # the jobs, their checks, the report
     ("fte.cli", "fte"),                                                        # the command, the lazy root
 ]
 # Only these read the task config (import fte.config).
-CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.cli")
+CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.preflight", "fte.cli")
 
 
 def _module_name(path: Path) -> str:
