@@ -27,7 +27,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.plan", "fte.methods", "fte.evaluate", "fte.plots"),                  # typed task plan, every method
     ("fte.config",),                                                           # the task config
     ("fte.task", "fte.examples"),                                              # what reads the config
-    ("fte.pipeline", "fte.bench"),                                             # the jobs
+    ("fte.pipeline", "fte.bench", "fte.runs"),                                 # the jobs, runs at scale
     ("fte.cli", "fte"),                                                        # the command, the lazy root
 ]
 # Only these read the task config (import fte.config).

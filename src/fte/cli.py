@@ -68,6 +68,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--compare-oa", action="store_true",
                    help="also run with avoidance switched the other way and report both in metrics.json")
     s.add_argument("--quiet", action="store_true", help="no progress output")
+    s.add_argument("--shard-size", type=int, metavar="K",
+                   help="run in shards of K demos, each written on its own and merged at the end into the same "
+                        "files (resumable; default 8 when --workers, --ray-address or --resume is given)")
+    s.add_argument("--workers", type=int, metavar="N",
+                   help="run the shards on a local Ray instance with N CPUs (pip install 'follow-the-expert[ray]')")
+    s.add_argument("--ray-address", metavar="ADDR", default=os.environ.get("RAY_ADDRESS") or None,
+                   help="run the shards on the Ray cluster at ADDR (default: $RAY_ADDRESS); --out must be a path "
+                        "every node can reach")
+    s.add_argument("--resume", action="store_true",
+                   help="keep the completed, checksum-verified shards of an interrupted run into --out and redo the rest")
+    s.add_argument("--overwrite", action="store_true",
+                   help="accept an --out folder holding files fte did not write (same-named ones are replaced)")
 
     bn = sub.add_parser("bench", help="run FTE and the baselines on the same samples and compare them")
     bn.add_argument("task", nargs="?", type=Path, metavar="TASK.yaml", help="task config file")
@@ -127,7 +139,6 @@ def _cmd_example(a) -> int:
 
 
 def _cmd_synth(a) -> int:
-    from .examples import write_example
     from .pipeline import SynthRequest, run_synth
 
     if (a.task is None) == (a.example is None):
@@ -136,11 +147,18 @@ def _cmd_synth(a) -> int:
     request = SynthRequest(num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
                            include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
                            compare_oa=a.compare_oa, render=a.render, formats=tuple(a.formats),
-                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles)
-    task = a.task
-    if a.example:
-        task = write_example(a.example, a.out / "example", scene_assets=False)
-    res = run_synth(task, a.out, request)
+                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles,
+                           shard_size=a.shard_size, workers=a.workers, resume=a.resume, ray_address=a.ray_address,
+                           overwrite=a.overwrite)
+    from .runs.folder import OutputFolder, write_example_checked
+
+    # The folder is locked and checked before the example is written into it (run_synth re-enters the lock).
+    with OutputFolder(a.out, overwrite=a.overwrite) as folder:
+        task = a.task
+        if a.example:
+            folder.check_foreign()
+            task = write_example_checked(a.example, a.out)
+        res = run_synth(task, a.out, request)
     if not a.quiet:
         _print_summary(res.summary)
     return 0

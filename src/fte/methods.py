@@ -101,6 +101,7 @@ def synthesize_method(
     batch_size: int | None = None,
     progress=None,
     planner_obstacles: bool = False,
+    start_index: int = 0,
 ) -> SynthResult:
     """Synthesize ``num_demos`` demos with ``method`` (one of :data:`METHODS`).
 
@@ -117,6 +118,9 @@ def synthesize_method(
     progress : callable ``(done, total)``, optional
     planner_obstacles : bool
         ``planner`` plans against the density field.
+    start_index : int
+        Index of the first demo: demos ``start_index .. start_index + num_demos - 1`` of the run
+        (a shard of it; demo ``i`` is the same whatever range it is synthesized in).
     """
     if method not in METHODS:
         raise FteError(f"method: unknown {method!r}; expected one of {', '.join(METHODS)}")
@@ -126,7 +130,7 @@ def synthesize_method(
     n = plan.num_demos if num_demos is None else int(num_demos)
     seed = plan.seed if seed is None else int(seed)
     bs = plan.batch_size if batch_size is None else int(batch_size)
-    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed)
+    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed, start_index=int(start_index))
     goals = goals_from_perturbations(model, plan.perturb, pb)
     poses = object_poses(plan.perturb, pb)
     ctx = None

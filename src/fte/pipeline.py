@@ -7,6 +7,7 @@ read here (and in :mod:`fte.task`) and nowhere below: the layers under it get ty
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -24,10 +25,15 @@ from .methods import METHODS, SynthResult, synthesize_method
 from .motion.segment import segment
 from .motion.skill import SkillModel, fit
 from .progress import Reporter
+from .runs.folder import SHARDS_DIR, OutputFolder, Staging, is_no_space, no_space_error
 from .task.outputs import FORMATS, OutputPlan, write_outputs
 from .task.plan import plan_task
 
-__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method"]
+__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method",
+           "RunSpec", "synth_range", "synth_shard", "finish_run", "DEFAULT_SHARD_SIZE"]
+
+#: Demos per shard of a sharded run when ``shard_size`` is not given.
+DEFAULT_SHARD_SIZE = 8
 
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
@@ -63,6 +69,15 @@ class SynthRequest:
     method : ``fte``, ``fte-oa``, ``planner`` or ``trajopt`` (default: ``fte-oa`` when the task has a
         scene and avoidance is on, else ``fte``); see :mod:`fte.methods`
     planner_obstacles : the planner plans against the density field
+    shard_size : run in shards of this many demos (:mod:`fte.runs`); each shard is synthesized,
+        rendered and written on its own, then all are merged into the same files an unsharded
+        run writes. Implied (with :data:`DEFAULT_SHARD_SIZE`) by ``workers``, ``ray_address``, ``resume``
+    workers : run the shards on a local Ray instance with this many CPUs (``fte[ray]``)
+    resume : keep the completed (checksum-verified) shards of an interrupted run with the same
+        settings and redo the rest
+    ray_address : run the shards on the Ray cluster at this address (the output folder must be
+        reachable from every node)
+    overwrite : accept an output folder holding files fte did not write (they are replaced)
     """
 
     num_demos: int | None = None
@@ -78,6 +93,11 @@ class SynthRequest:
     renderer: str | None = None
     method: str | None = None
     planner_obstacles: bool = False
+    shard_size: int | None = None
+    workers: int | None = None
+    resume: bool = False
+    ray_address: str | None = None
+    overwrite: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "formats", tuple(self.formats or ()))
@@ -90,6 +110,10 @@ class SynthRequest:
         bad = [f for f in self.formats if f not in FORMATS]
         if bad:
             raise FteError(f"formats: unknown {bad}; expected some of {list(FORMATS)}")
+        for name in ("shard_size", "workers"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or int(v) != v or int(v) < 1):
+                raise FteError(f"{name} must be an integer >= 1, got {v!r}")
         if self.method is not None and self.method not in METHODS:
             raise FteError(f"method: unknown {self.method!r}; expected one of {', '.join(METHODS)}")
 
@@ -180,8 +204,61 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     fmts = tuple(dict.fromkeys(list(cfg.output.formats) + list(rq.formats)))
     keep_expert = bool(cfg.synth.include_expert if rq.include_expert is None else rq.include_expert)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    spec = RunSpec(cfg=cfg.model_copy(update={"base_dir": Path(cfg.base_dir).resolve()}), method=method,
+                   oa_on=oa_on, n=n, seed=seed, batch_size=rq.batch_size, planner_obstacles=rq.planner_obstacles,
+                   render=do_render, formats=fmts, keep_expert=keep_expert, renderer=rq.renderer)
+    sharded = bool(rq.shard_size or rq.workers or rq.ray_address or rq.resume)
     t_start = time.perf_counter()
+    with OutputFolder(out, overwrite=rq.overwrite) as folder:
+        folder.check_foreign()
+        staging = Staging(folder)
+        try:
+            ctx = run_context(spec, rep)
+            if sharded:
+                res, written = _run_sharded(spec, ctx, folder, staging, rq, rep)
+            else:
+                res, written = synth_range(spec, ctx, 0, n, out, staged=staging.writers, reporter=rep)
+            result = finish_run(spec, ctx, res, written, staging, rq, rep, t_start)
+        except BaseException as e:
+            staging.abort()
+            if is_no_space(e):
+                raise no_space_error(out) from None
+            raise
+    if sharded:
+        shutil.rmtree(out / SHARDS_DIR, ignore_errors=True)
+    return result
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What every shard of a synth run needs (picklable: Ray sends it to its workers).
+
+    ``cfg`` has an absolute ``base_dir``; the other fields are the run's resolved settings.
+    """
+
+    cfg: TaskConfig
+    method: str
+    oa_on: bool
+    n: int
+    seed: int
+    batch_size: int | None
+    planner_obstacles: bool
+    render: bool
+    formats: tuple[str, ...]
+    keep_expert: bool
+    renderer: str | None
+
+
+_CONTEXT: list = [None, None]  # (key, (demo, model, plan, scene)) of the last run in this process
+
+
+def run_context(spec: RunSpec, rep: Reporter | None = None):
+    """The expert, its fitted model, the task plan and the scene of a run (built once per process)."""
+    key = spec.cfg.model_dump_json()
+    if _CONTEXT[0] == key:
+        return _CONTEXT[1]
+    rep = rep or Reporter(True)
+    cfg = spec.cfg
     with rep.stage(f"loading and fitting {cfg.expert_path.name}"):
         demo, model = prepare(cfg)
     rep.info(f"{model.n_segments} segments, {demo.n} samples over {demo.duration:.1f} s")
@@ -192,28 +269,119 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
         with rep.stage("building the scene and its obstacle field"):
             scene = build_task_scene(cfg)
         rep.info(f"scene: {scene.objects.n} Gaussians, obstacle layers {', '.join(scene.field.names)}")
+    ctx = (demo, model, plan_task(cfg), scene)
+    _CONTEXT[:] = [key, ctx]
+    return ctx
 
-    def run(m: str, label: str):
-        bar = rep.bar(n, label)
-        r = synthesize_method(m, model, plan, n, seed, scene=scene, batch_size=rq.batch_size,
-                              progress=lambda done, total: bar.update(done - bar.n),
-                              planner_obstacles=rq.planner_obstacles)
-        bar.close()
-        return r
 
-    res = run(method, f"synthesizing ({method})")
-    rep.info(f"synthesized {n} demos with {method} in {res.wall_time_s:.3f} s")
+def _synthesize(spec: RunSpec, ctx, m: str, start: int, stop: int, label: str, rep: Reporter) -> SynthResult:
+    demo, model, plan, scene = ctx
+    bar = rep.bar(stop - start, label)
+    r = synthesize_method(m, model, plan, stop - start, spec.seed, scene=scene, batch_size=spec.batch_size,
+                          progress=lambda done, total: bar.update(done - bar.n),
+                          planner_obstacles=spec.planner_obstacles, start_index=start)
+    bar.close()
+    return r
+
+
+def synth_range(spec: RunSpec, ctx, start: int, stop: int, out_dir: Path, *, staged: list | None = None,
+                sink=None, defer: tuple[str, ...] = (), reporter: Reporter | None = None):
+    """The per-shard work: synthesize demos ``start .. stop - 1``, then render and write them.
+
+    An unsharded run calls it once for all demos (into the output folder, writers staged for the
+    final publish); a shard calls it for its range into its own folder. Returns the
+    :class:`SynthResult` and what :func:`~fte.task.outputs.write_outputs` wrote.
+    """
+    rep = reporter or Reporter(True)
+    cfg = spec.cfg
+    demo, model, plan, scene = ctx
+    res = _synthesize(spec, ctx, spec.method, start, stop, f"synthesizing ({spec.method})", rep)
+    rep.info(f"synthesized {stop - start} demos with {spec.method} in {res.wall_time_s:.3f} s")
+    # demos.h5 in the teleop schema (and images, datasets), streamed demo by demo.
+    oplan = OutputPlan(out_dir=Path(out_dir), formats=spec.formats, render=spec.render,
+                       include_expert=spec.keep_expert and start == 0, method=spec.method, renderer=spec.renderer,
+                       total_demos=spec.n, defer=defer)
+    fmts = spec.formats
+    with rep.stage("writing demos.h5" + (" with rendered images" if spec.render else "")
+                   + (f" and {', '.join(fmts)}" if fmts else "")):
+        written = write_outputs(cfg, demo, model, res, oplan, scene=scene, reporter=rep, staged=staged, sink=sink)
+    return res, written
+
+
+def synth_shard(spec: RunSpec, start: int, stop: int, folder: Path) -> None:
+    """One shard of a sharded run (:mod:`fte.runs`): its demos' files in ``folder``."""
+    from .runs.shards import EpisodeStore, save_contact, save_result
+
+    ctx = run_context(spec)
+    lossless_zarr = "dp-zarr" in spec.formats and spec.cfg.output.image_codec == "blosc"
+    store = EpisodeStore(folder, frames=spec.render and not lossless_zarr) if "lerobot" in spec.formats else None
+    try:
+        res, written = synth_range(spec, ctx, start, stop, folder, sink=store, defer=("lerobot",))
+        if store is not None:
+            store.close()
+    except BaseException:
+        if store is not None:
+            store.abort()
+        raise
+    save_result(folder / "result.npz", res)
+    save_contact(folder / "contact.npz", written["contact"])
+
+
+def _run_sharded(spec: RunSpec, ctx, folder, staging, rq: SynthRequest, rep: Reporter):
+    """Run the shards (here or on Ray), then merge them into the staged outputs."""
+    from .runs.manifest import prepare_shards_dir, recorded_shard_size, run_key
+    from .runs.merge import merge_shards
+    from .runs.runner import run_shards
+    from .runs.shards import concat_results, load_contact, load_result, shard_ranges
+    from .task.outputs import dp_zarr_writer, lerobot_writer
+
+    cfg = spec.cfg
+    root = folder.path / SHARDS_DIR
+    size = rq.shard_size or (recorded_shard_size(root) if rq.resume else None) or DEFAULT_SHARD_SIZE
+    shards = shard_ranges(spec.n, size)
+    key = run_key({"cfg": cfg.model_dump(mode="json", exclude={"base_dir"}), "spec": {
+        k: getattr(spec, k) for k in ("method", "n", "seed", "planner_obstacles", "render", "formats", "keep_expert",
+                                      "renderer")}, "shard_size": size}, files=[cfg.expert_path])
+    prepare_shards_dir(root, key, shards, bool(rq.resume))
+    rep.info(f"{len(shards)} shards of up to {size} demos"
+             + (f" on Ray ({rq.ray_address or f'{rq.workers} local workers'})" if rq.workers or rq.ray_address else ""))
+    failures = run_shards(synth_shard, spec, shards, root, key, workers=rq.workers, ray_address=rq.ray_address,
+                          reporter=rep)
+    if failures:
+        lines = "; ".join(f"{f.shard.describe()} after {f.attempts} attempts: {f.error}" for f in failures)
+        raise FteError(f"{folder.path}: {len(failures)} of {len(shards)} shards failed ({lines}); the "
+                       f"{len(shards) - len(failures)} completed shards are kept: rerun with --resume")
+    folders = [root / s.name for s in shards]
+    res = concat_results([load_result(f / "result.npz") for f in folders])
+    shape = (cfg.cameras[0].height, cfg.cameras[0].width) if spec.render else None
+    bar = rep.bar(spec.n, "merging shards")
+    with rep.stage("merging shards into demos.h5" + (f" and {', '.join(spec.formats)}" if spec.formats else "")):
+        written = merge_shards(
+            folders, folder.path, staging.writers,
+            make_zarr=(lambda p, c, j, jn: dp_zarr_writer(cfg, p, c, shape, j, jn)) if "dp-zarr" in spec.formats else None,
+            make_lerobot=(lambda p, c, j, jn: lerobot_writer(cfg, p, c, shape, j, jn)) if "lerobot" in spec.formats
+            else None, progress=lambda done: bar.update(done - bar.n))
+    bar.close()
+    cams = tuple(c.name for c in cfg.cameras) if spec.render else ()
+    contact = {c: [] for c in cams}
+    for f in folders:
+        for c, rows in load_contact(f / "contact.npz").items():
+            contact[c].extend(rows)
+    written.update(rate_hz=float(cfg.render.rate_hz) if (spec.render or spec.formats) else None, cameras=cams,
+                   contact=contact)
+    return res, written
+
+
+def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq: SynthRequest, rep: Reporter,
+               t_start: float) -> SynthOutputs:
+    """The end of a run: metrics, plots, metrics.json; then every output is published together."""
+    cfg, n, seed, method, oa_on, keep_expert = spec.cfg, spec.n, spec.seed, spec.method, spec.oa_on, spec.keep_expert
+    demo, model, plan, scene = ctx
+    out = staging.folder.path
     other = None
     if rq.compare_oa and scene is not None:
-        other = run("fte" if oa_on else "fte-oa",
-                    f"synthesizing with obstacle avoidance {'off' if oa_on else 'on'} for comparison")
-
-    # demos.h5 in the teleop schema (and images, datasets), streamed demo by demo.
-    oplan = OutputPlan(out_dir=out, formats=fmts, render=do_render, include_expert=keep_expert, method=method,
-                       renderer=rq.renderer)
-    with rep.stage("writing demos.h5" + (" with rendered images" if do_render else "")
-                   + (f" and {', '.join(fmts)}" if fmts else "")):
-        written = write_outputs(cfg, demo, model, res, oplan, scene=scene, reporter=rep)
+        other = _synthesize(spec, ctx, "fte" if oa_on else "fte-oa", 0, n,
+                            f"synthesizing with obstacle avoidance {'off' if oa_on else 'on'} for comparison", rep)
     h5 = written["demos_h5"]
 
     with rep.stage("computing metrics"):
@@ -238,20 +406,23 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     )
     figs: list[Path] = []
     if rq.plots:
+        plot_dir = staging.temp_path("plots")
         with rep.stage("plotting"):
             names = ("avoidance on", "avoidance off") if oa_on else ("avoidance off", "avoidance on")
-            figs = make_plots(out / "plots", cfg, demo, model, res, per, scene=scene, other=other,
+            figs = make_plots(plot_dir, cfg, demo, model, res, per, scene=scene, other=other,
                               labels=names if scene is not None else ("this run", ""))
             from .plots import plot_contact_sheet
 
             for cam, rows in written["contact"].items():
                 if rows:
-                    figs.append(plot_contact_sheet(out / "plots" / f"contact_{cam}.png", rows,
+                    figs.append(plot_contact_sheet(plot_dir / f"contact_{cam}.png", rows,
                                                    title=f"{cfg.name}: camera {cam!r}, sampled frames"))
+        figs = [out / "plots" / f.name for f in figs]
     report["total_wall_time_s"] = time.perf_counter() - t_start
     mj = out / "metrics.json"
-    with atomic_path(mj) as tmp:
-        Path(tmp).write_text(json.dumps(report, indent=1))
+    staging.temp_path("metrics.json").write_text(json.dumps(report, indent=1))
+    with rep.stage("verifying and publishing the outputs"):
+        staging.publish(cfg.name)
     rep.info(f"wrote {h5}, {mj} and {len(figs)} plots")
     return SynthOutputs(out, h5, mj, tuple(figs), report["summary"])
 

@@ -481,6 +481,28 @@ class TeleopH5Writer(StagedWriter):
             if np.isfinite(dt) and dt > 0:
                 self._rates.append(1.0 / dt)
 
+    def copy_demo(self, src: h5py.Group, key: str) -> None:
+        """Copy a demo group written by another :class:`TeleopH5Writer` as ``data/<key>``.
+
+        HDF5's object copy takes the datasets' chunks as stored (no decompression or
+        re-compression) with every attribute, so the copy is the group the other writer wrote;
+        the file's ``total`` and rate are kept as :meth:`add_demo` keeps them. The merge of a
+        sharded run uses it.
+        """
+        self._check_open()
+        key = str(key)
+        if key in self._data:
+            raise input_error(self.path, "key", f"demo {key!r} was already written")
+        self._f.copy(src, self._data, name=key)
+        n = int(src.attrs["num_samples"])
+        t2 = src["obs/t"][()]
+        self._keys.append(key)
+        self._total += n
+        if n > 1:
+            dt = np.median(np.diff(t2[:, 0]))
+            if np.isfinite(dt) and dt > 0:
+                self._rates.append(1.0 / dt)
+
     def add(self, demo: Demo, key: str | int | None = None, *, attrs: Mapping | None = None,
             actions: np.ndarray | None = None) -> str:
         """Write a :class:`fte.Demo` (its joints, marks and ``images_*`` extras included); returns the key."""

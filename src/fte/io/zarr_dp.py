@@ -311,6 +311,67 @@ class DPZarrWriter(StagedWriter):
         self._total += ep.n
         self._ends.append(self._total)
 
+    def append_zarr(self, src: str | os.PathLike) -> int:
+        """Append every episode of a finished zarr that a writer with the same settings wrote.
+
+        Low-dim rows are read and appended (the same float32 values); image chunks, one per
+        frame, are hard-linked (or copied) as they were encoded, so nothing is encoded again and
+        the result is the file one writer given all the episodes would have written. The merge of
+        a sharded run uses it. Returns the number of episodes appended.
+        """
+        import zarr
+
+        self._check_open()
+        s = zarr.open_group(str(src), mode="r", zarr_format=2)
+        info = dict(s.attrs).get("fte", {})
+        if tuple(info.get("cameras", ())) != self.cameras or tuple(info.get("camera_keys", ())) != self.camera_keys:
+            raise input_error(src, "cameras", f"cameras {info.get('cameras')} / keys {info.get('camera_keys')} differ "
+                                              f"from this writer's {list(self.cameras)} / {list(self.camera_keys)}")
+        ends = np.asarray(s["meta/episode_ends"][:], dtype=np.int64)
+        if not len(ends):
+            return 0
+        kind, rot6d = info["action"], info["rot6d"]
+        if self.rot6d is None:
+            self.rot6d, self.action_kind = rot6d, kind
+        if (rot6d, kind) != (self.rot6d, self.action_kind):
+            raise input_error(src, "rot6d/action_kind", f"({rot6d}, {kind}) differs from ({self.rot6d}, {self.action_kind})")
+        has_j = info.get("joint_states") != "absent"
+        if self.has_joints is None:
+            self.has_joints = has_j
+            if has_j and self.joint_names is None and info.get("joint_names"):
+                self.joint_names = tuple(info["joint_names"])
+        if has_j != bool(self.has_joints):
+            raise input_error(src, "joints", "joint states present in one zarr and absent in the other")
+        data = s["data"]
+        if has_j and self.n_joints is None:
+            self.n_joints = int(data["lowdim_joint_states"].shape[1])
+        if self.cameras and self.image_shape is None:
+            self.image_shape = tuple(int(v) for v in data[f"rgb_{self.camera_keys[0]}"].shape[1:3])
+        if not self._app:
+            self._create_arrays(None)
+        m = int(ends[-1])
+        for name, app in self._app.items():
+            if not name.startswith("rgb_"):
+                app.append(data[name][:])
+                continue
+            # One chunk per frame: chunk k of the source becomes chunk written + k here.
+            sep = data[name].metadata.dimension_separator or "."
+            tail = sep.join("0" * 3)
+            sdir, ddir = Path(src) / "data" / name, self._tmp / "data" / name
+            ddir.mkdir(parents=True, exist_ok=True)
+            for k in range(m):
+                a, b = sdir / f"{k}{sep}{tail}", ddir / f"{app.written + k}{sep}{tail}"
+                if a.exists():  # an all-zero frame has no chunk (the fill value)
+                    try:
+                        os.link(a, b)
+                    except OSError:
+                        shutil.copyfile(a, b)
+            app.written += m
+            app.arr.resize((app.written,) + app.row_shape)
+        self._ends.extend((ends + self._total).tolist())
+        self._total += m
+        return len(ends)
+
     def _finish(self) -> None:
         # Flush the buffered rows, write meta/episode_ends and the attributes, consolidate.
         import zarr

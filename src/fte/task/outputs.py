@@ -35,7 +35,7 @@ from ..motion.attach import object_trajectories
 from ..plan import attachments
 from .plan import plan_task
 
-__all__ = ["OutputPlan", "write_outputs", "FORMATS"]
+__all__ = ["OutputPlan", "write_outputs", "dp_zarr_writer", "lerobot_writer", "FORMATS"]
 
 #: Dataset formats besides demos.h5.
 FORMATS = ("dp-zarr", "lerobot")
@@ -64,6 +64,13 @@ class OutputPlan:
         Extra attributes of demos.h5's ``data`` group.
     joint_names : tuple of str
         Names of the arm joints in ``batch.extras["arm_q"]`` (default ``joint_<j>``).
+    total_demos : int or None
+        Demos in the whole run when the batch is one shard of it (contact-sheet demos are
+        picked by their run index); None: the batch is the run.
+    defer : tuple of str
+        Formats of ``formats`` whose writer is not opened here: everything else is written as if
+        they were (images stay out of demos.h5), and the episodes go to ``sink``, from which a
+        merge writes them (a shard of a sharded run defers ``lerobot``).
     """
 
     out_dir: Path
@@ -75,6 +82,8 @@ class OutputPlan:
     contact_demos: int = 6
     extra_attrs: dict = field(default_factory=dict)
     joint_names: tuple[str, ...] = ()
+    total_demos: int | None = None
+    defer: tuple[str, ...] = ()
 
 
 def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
@@ -82,9 +91,53 @@ def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t_src[i - 1] - t_dst) <= np.abs(t_src[i] - t_dst), i - 1, i)
 
 
+def dp_zarr_writer(cfg: TaskConfig, path: Path, cams: tuple[str, ...], shape, has_joints: bool,
+                   joint_names: tuple[str, ...]):
+    """The :class:`~fte.io.zarr_dp.DPZarrWriter` of a task's run (also the merge's of a sharded run)."""
+    from ..io.image_codecs import image_compressor
+    from ..io.zarr_dp import DPZarrWriter
+
+    oc = cfg.output
+    key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
+    return DPZarrWriter(path, cameras=cams, camera_keys=tuple(key_of[c] for c in cams), image_shape=shape,
+                        has_joints=has_joints, joint_names=joint_names or None,
+                        image_compressor=image_compressor(oc.image_codec, oc.image_quality) if cams else None,
+                        attrs={"fte_task": cfg.name})
+
+
+def lerobot_writer(cfg: TaskConfig, root: Path, cams: tuple[str, ...], shape, has_joints: bool,
+                   joint_names: tuple[str, ...]):
+    """The :class:`~fte.io.lerobot.LeRobotWriter` of a task's run (also the merge's of a sharded run)."""
+    from ..io.lerobot import LeRobotWriter
+
+    rate = float(cfg.render.rate_hz)
+    if abs(rate - round(rate)) > 1e-9:
+        raise FteError(f"render.rate_hz: LeRobot needs a whole number of frames per second, got {rate}")
+    key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
+    return LeRobotWriter(root, fps=int(round(rate)), cameras=cams, camera_keys=tuple(key_of[c] for c in cams),
+                         image_shape=shape, default_task=cfg.output.task_text or cfg.description or cfg.name,
+                         codec=cfg.output.lerobot_codec, has_joints=has_joints, joint_names=joint_names or None)
+
+
+def _stage(stack: contextlib.ExitStack, writer, staged: list | None):
+    # With ``staged``: finish the writer at the end (published later by the caller, with every
+    # other output of the run); abort it on any failure either way.
+    if staged is None:
+        return stack.enter_context(writer)
+    staged.append(writer)
+    stack.push(lambda et, ev, tb: writer.finish() if et is None else writer.abort())
+    return writer
+
+
 def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: OutputPlan, *, scene=None,
-                  reporter=None) -> dict:
+                  reporter=None, staged: list | None = None, sink=None) -> dict:
     """Stream every demo of ``res`` into demos.h5 and the requested datasets.
+
+    ``staged``: a list that receives the writers, finished but not published (the caller
+    publishes them together with the run's other outputs); default: each is published when done.
+    ``sink``: called as ``sink(index, episode_inputs, frames)`` for every resampled demo (the
+    keyword arguments its :class:`~fte.io.episode.Episode` was built from, and its images), as a
+    shard keeps what the merge needs to write the run's LeRobot dataset.
 
     Returns
     -------
@@ -122,39 +175,27 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     task_text = cfg.output.task_text or cfg.description or cfg.name
     info = {"demos_h5": out / "demos.h5", "rate_hz": rate if resample else None, "cameras": cams,
             "camera_keys": keys, "contact": {c: [] for c in cams}}
-    contact_every = max(1, n // max(plan.contact_demos, 1))
+    contact_every = max(1, (plan.total_demos or n) // max(plan.contact_demos, 1))
     bar = reporter.bar(n, "rendering and writing demos" if plan.render else "writing demos") if reporter else None
     with contextlib.ExitStack() as stack:
-        h5 = stack.enter_context(TeleopH5Writer(out / "demos.h5", joint_names=joint_names or None, attrs={
+        h5 = _stage(stack, TeleopH5Writer(out / "demos.h5", joint_names=joint_names or None, attrs={
             "fte_task": cfg.name, "fte_seed": res.perturbations.seed, "fte_expert": str(cfg.expert_path),
             "fte_rate_hz": rate if resample else 0.0, "fte_cameras": list(cams), "fte_camera_keys": list(keys),
             "fte_h5_images": bool(h5_images and cams),
             **{f"fte_{k}": v for k, v in convention_attrs(oc.action, oc.rot6d).items()},
             "fte_joint_states": "obs/arm_q" if arm_q is not None else "absent",
-            **plan.extra_attrs}))
+            **plan.extra_attrs}), staged)
         shape = (cfg.cameras[0].height, cfg.cameras[0].width) if cams else None
         if plan.render and len({(c.height, c.width) for c in cfg.cameras}) > 1 and plan.formats:
             raise FteError("datasets need all cameras at one image size; give every camera the same width/height")
         zw = lw = None
         if "dp-zarr" in plan.formats:
-            from ..io.image_codecs import image_compressor
-            from ..io.zarr_dp import DPZarrWriter
-
-            zw = stack.enter_context(DPZarrWriter(
-                out / "dataset.zarr", cameras=cams, camera_keys=keys, image_shape=shape,
-                has_joints=arm_q is not None, joint_names=joint_names or None,
-                image_compressor=image_compressor(oc.image_codec, oc.image_quality) if cams else None,
-                attrs={"fte_task": cfg.name}))
+            zw = _stage(stack, dp_zarr_writer(cfg, out / "dataset.zarr", cams, shape, arm_q is not None, joint_names),
+                        staged)
             info["dp_zarr"] = out / "dataset.zarr"
-        if "lerobot" in plan.formats:
-            from ..io.lerobot import LeRobotWriter
-
-            if abs(rate - round(rate)) > 1e-9:
-                raise FteError(f"render.rate_hz: LeRobot needs a whole number of frames per second, got {rate}")
-            lw = stack.enter_context(LeRobotWriter(out / "lerobot", fps=int(round(rate)), cameras=cams,
-                                                   camera_keys=keys, image_shape=shape, default_task=task_text,
-                                                   codec=cfg.output.lerobot_codec, has_joints=arm_q is not None,
-                                                   joint_names=joint_names or None))
+        if "lerobot" in plan.formats and "lerobot" not in plan.defer:
+            lw = _stage(stack, lerobot_writer(cfg, out / "lerobot", cams, shape, arm_q is not None, joint_names),
+                        staged)
             info["lerobot"] = out / "lerobot"
         offset = 0
         if plan.include_expert:
@@ -191,14 +232,16 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}
                                                         for c, pt in zip(cams, pert)}
-                    if i % contact_every == 0 and len(info["contact"][cams[0]]) < plan.contact_demos:
+                    if idx % contact_every == 0 and idx // contact_every < plan.contact_demos:
                         pick = np.linspace(0, len(tr) - 1, 6).astype(int)
                         for c in cams:
-                            info["contact"][c].append((i, [frames[c][j] for j in pick], tr[pick] - tr[0]))
+                            info["contact"][c].append((idx, [frames[c][j] for j in pick], tr[pick] - tr[0]))
                 t, p, q, g, jq = tr, pr, qr, gr, jr
-                ep = Episode(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g, joints=jq, joint_names=joint_names,
-                             images={c: frames[c] for c in cams} if renderer is not None else {},
+                ep_in = dict(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g, joints=jq, joint_names=joint_names,
                              task=task_text, attrs={"fte_index": idx}, rot6d=oc.rot6d, action_kind=oc.action)
+                ep = Episode(images={c: frames[c] for c in cams} if renderer is not None else {}, **ep_in)
+                if sink is not None:
+                    sink(idx, ep_in, ep.images)
                 if zw is not None:
                     zw.add_episode(ep)
                 if lw is not None:

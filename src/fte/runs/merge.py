@@ -1,0 +1,114 @@
+"""Merge completed shards into the run's single demos.h5, dataset.zarr and LeRobot dataset.
+
+Streaming, one shard (and within it one demo) at a time, into the same writers an unsharded run
+uses, so the merged files are the ones an unsharded run writes:
+
+- demos.h5: each demo group is copied with HDF5's object copy (chunks as stored), renamed to its
+  run index (``demo_<i>``, the expert ``demo_0`` and an offset of one with ``include_expert``);
+- dataset.zarr: low-dim rows appended, image chunks (one per frame, already encoded in the
+  shard, Blosc or JPEG XL) hard-linked into place (:meth:`~fte.io.zarr_dp.DPZarrWriter.append_zarr`);
+- lerobot/: every episode rebuilt from the inputs the shard kept and its lossless frames, and
+  added to one :class:`~fte.io.lerobot.LeRobotWriter`: the videos are one continuous stream
+  per camera, encoded once, as in an unsharded run.
+
+The writers are finished, not published: the caller publishes them with the run's other outputs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FteError
+from .shards import load_episodes
+
+__all__ = ["merge_shards"]
+
+
+def _h5_layout(path: Path):
+    import h5py
+
+    from ..io.teleop_h5 import decode_strings
+
+    with h5py.File(path, "r") as f:
+        attrs = {k: v for k, v in f["data"].attrs.items() if k not in ("total", "env_args")}
+        names = decode_strings(f["arm_joint_names"][()]) if "arm_joint_names" in f else None
+    v = attrs.get("fte_cameras", "[]")
+    cams = tuple(json.loads(v)) if isinstance(v, (str, bytes)) else decode_strings(v)
+    return attrs, names, cams
+
+
+def merge_shards(folders: list[Path], out: Path, staged: list, *, make_zarr=None, make_lerobot=None,
+                 progress=None) -> dict:
+    """Write the merged outputs of ``folders`` (completed shards, in demo order) into ``out``.
+
+    Parameters
+    ----------
+    folders : list of Path
+        Shard folders (:mod:`fte.runs.shards`).
+    out : Path
+    staged : list
+        Receives the finished writers (demos.h5 first).
+    make_zarr, make_lerobot : callable ``(path, cameras, has_joints, joint_names)``, optional
+        The run's dataset writers (None: that format is not written).
+    progress : callable ``(demos_done)``, optional
+
+    Returns
+    -------
+    dict with the written paths (``demos_h5``, ``dp_zarr``, ``lerobot``).
+    """
+    import h5py
+    import zarr
+
+    from ..io.episode import Episode
+    from ..io.teleop_h5 import TeleopH5Writer
+
+    if not folders:
+        raise FteError(f"{out}: no shards to merge")
+    attrs, joint_names, cams = _h5_layout(folders[0] / "demos.h5")
+    has_j = joint_names is not None
+    info = {"demos_h5": out / "demos.h5"}
+    h5 = TeleopH5Writer(out / "demos.h5", joint_names=joint_names, attrs=attrs)
+    staged.append(h5)
+    zw = lw = None
+    if make_zarr is not None:
+        zw = make_zarr(out / "dataset.zarr", cams, has_j, tuple(joint_names or ()))
+        staged.append(zw)
+        info["dp_zarr"] = out / "dataset.zarr"
+    if make_lerobot is not None:
+        lw = make_lerobot(out / "lerobot", cams, has_j, tuple(joint_names or ()))
+        staged.append(lw)
+        info["lerobot"] = out / "lerobot"
+    offset = 0
+    done = 0
+    for s, folder in enumerate(folders):
+        with h5py.File(folder / "demos.h5", "r") as f:
+            groups = list(f["data"].values())
+            if s == 0 and any(bool(g.attrs.get("fte_expert", False)) for g in groups):
+                offset = 1
+            for g in sorted(groups, key=lambda g: (not g.attrs.get("fte_expert", False), int(g.attrs.get("fte_index", -1)))):
+                key = "demo_0" if g.attrs.get("fte_expert", False) else f"demo_{int(g.attrs['fte_index']) + offset}"
+                h5.copy_demo(g, key)
+            n_demos = sum(1 for g in groups if not g.attrs.get("fte_expert", False))
+        if zw is not None:
+            zw.append_zarr(folder / "dataset.zarr")
+        if lw is not None:
+            # Lossless frames: the shard's own frames.zarr, else its (Blosc) dataset.zarr.
+            src = folder / "frames.zarr"
+            fz = zarr.open_group(str(src if src.exists() else folder / "dataset.zarr"), mode="r", zarr_format=2) \
+                if cams else None
+            names = [] if fz is None else [f"rgb_{k}" for k in fz.attrs["fte"]["camera_keys"]]
+            row = 0
+            for _, ep_in in load_episodes(folder):
+                n = len(ep_in["t"])
+                images = {c: fz["data"][k][row:row + n] for c, k in zip(cams, names)} if fz is not None else {}
+                lw.add_episode(Episode(images=images, **ep_in))
+                row += n
+        done += n_demos
+        if progress is not None:
+            progress(done)
+    for w in staged[-(1 + (zw is not None) + (lw is not None)):]:
+        w.finish()
+    return info
