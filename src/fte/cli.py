@@ -150,15 +150,25 @@ def _cmd_synth(a) -> int:
                            renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles,
                            shard_size=a.shard_size, workers=a.workers, resume=a.resume, ray_address=a.ray_address,
                            overwrite=a.overwrite)
-    from .runs.folder import OutputFolder, write_example_checked
+    import shutil
+
+    from .runs.folder import OutputFolder, is_no_space, no_space_error, write_example_checked
 
     # The folder is locked and checked before the example is written into it (run_synth re-enters the lock).
     with OutputFolder(a.out, overwrite=a.overwrite) as folder:
         task = a.task
-        if a.example:
-            folder.check_foreign()
-            task = write_example_checked(a.example, a.out)
-        res = run_synth(task, a.out, request)
+        new_example = a.example and not (a.out / "example").exists()
+        try:
+            if a.example:
+                folder.check_foreign()
+                task = write_example_checked(a.example, a.out)
+            res = run_synth(task, a.out, request)
+        except BaseException as e:
+            if new_example:  # a failed run leaves nothing of its own behind
+                shutil.rmtree(a.out / "example", ignore_errors=True)
+            if is_no_space(e):
+                raise no_space_error(a.out) from None
+            raise
     if not a.quiet:
         _print_summary(res.summary)
     return 0

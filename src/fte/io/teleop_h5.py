@@ -35,7 +35,7 @@ import numpy as np
 from ..demo import Demo, make_demo, marks_to_indices
 from ..errors import FteError, input_error
 from .actions import ACTION_DIM, actions_from_poses
-from .writer import StagedWriter
+from .writer import StagedWriter, ensure_space
 
 __all__ = ["list_demo_keys", "read_teleop_h5", "TeleopH5Writer", "write_teleop_h5"]
 
@@ -453,6 +453,10 @@ class TeleopH5Writer(StagedWriter):
                 raise input_error(where, "actions", f"length {len(act)} does not match the {n} timestamps")
         mk = marks_to_indices(marks_from_value(marks, n) if marks is not None else None, n, source=f"{where}: marks")
 
+        # Raw sizes bound what gzip writes (plus HDF5's per-dataset overhead).
+        need = sum(a.nbytes for a in (t2, p, q, g)) + sum(im.nbytes for im in imgs.values()) \
+            + (0 if jq is None else jq.nbytes) + 40 * n + 64 * 1024
+        ensure_space(self._tmp.parent, need)
         comp = {"compression": self.compression} if self.compression else {}
         grp = self._data.create_group(key)
         obs = grp.create_group("obs")
@@ -474,6 +478,7 @@ class TeleopH5Writer(StagedWriter):
         grp.create_dataset("actions", data=actions_from_poses(p, q, g[:, 0]) if act is None else act, **comp)
         grp.attrs["num_samples"] = n
         _set_attrs(grp, attrs, where)
+        self._f.flush()  # a write error surfaces here, as an exception
         self._keys.append(key)
         self._total += n
         if n > 1:
@@ -493,7 +498,12 @@ class TeleopH5Writer(StagedWriter):
         key = str(key)
         if key in self._data:
             raise input_error(self.path, "key", f"demo {key!r} was already written")
+        need = 64 * 1024
+        sizes = []
+        src.visititems(lambda _, o: sizes.append(o.id.get_storage_size()) if isinstance(o, h5py.Dataset) else None)
+        ensure_space(self._tmp.parent, need + sum(sizes))
         self._f.copy(src, self._data, name=key)
+        self._f.flush()
         n = int(src.attrs["num_samples"])
         t2 = src["obs/t"][()]
         self._keys.append(key)
@@ -520,6 +530,7 @@ class TeleopH5Writer(StagedWriter):
             "env_version": "fte",
             "env_kwargs": {"control_freq": round(float(np.median(self._rates)), 6) if self._rates else None},
         }
+        ensure_space(self._tmp.parent, 64 * 1024)
         self._data.attrs["total"] = int(self._total)
         self._data.attrs["env_args"] = json.dumps(env_args)
         _set_attrs(self._data, self._attrs, str(self.path))

@@ -12,13 +12,31 @@ the temporary. Subclasses implement :meth:`_finish` and :meth:`_release`, and ma
 
 from __future__ import annotations
 
+import errno
+import os
 import shutil
 from pathlib import Path
 
 from ..errors import FteError
 from .atomic import move_into_place
 
-__all__ = ["StagedWriter"]
+__all__ = ["StagedWriter", "ensure_space"]
+
+#: Room kept free beyond a write's own size (metadata, caches), bytes.
+SPACE_MARGIN = 1 << 20
+
+
+def ensure_space(path: Path, nbytes: int) -> None:
+    """Raise ``OSError(ENOSPC)`` unless the file system of ``path`` has ``nbytes`` (+ a margin) free.
+
+    HDF5 buffers writes and reports a full disk only when it flushes, from destructors that
+    cannot raise (a flood of ignored errors, then a crash); checking before each write turns a
+    full disk into one ordinary exception while nothing is corrupt yet.
+    """
+    st = os.statvfs(path)
+    free = st.f_bavail * st.f_frsize
+    if free < int(nbytes) + SPACE_MARGIN:
+        raise OSError(errno.ENOSPC, f"No space left on device ({free} bytes free, {int(nbytes)} needed)", str(path))
 
 
 class StagedWriter:

@@ -397,6 +397,12 @@ class DPZarrWriter(StagedWriter):
         })
         zarr.consolidate_metadata(str(self._tmp), zarr_format=2)
 
+    def _release(self) -> None:
+        # After a failed write (a full disk), zarr's other chunk writes of that call are still
+        # running on its event loop: let them end before the temporary is removed, or they
+        # recreate files in it and die pending at exit ("Task was destroyed but it is pending!").
+        _drain_zarr_loop()
+
     def _publish(self) -> None:
         if self.path.name.endswith(".zip"):
             self._finish_zip()
@@ -419,6 +425,32 @@ class DPZarrWriter(StagedWriter):
             raise
         shutil.rmtree(self._tmp, ignore_errors=True)
 
+
+
+def _drain_zarr_loop(timeout: float = 30.0) -> None:
+    """Wait for every task on zarr's event loop (its background thread) to finish."""
+    import asyncio
+
+    try:
+        from zarr.core.sync import _get_loop
+
+        loop = _get_loop()
+    except Exception:  # another zarr version, or no loop yet: nothing pending
+        return
+
+    async def drain():
+        me = asyncio.current_task()
+        while True:
+            rest = [t for t in asyncio.all_tasks() if t is not me and not t.done()]
+            if not rest:
+                return
+            await asyncio.gather(*rest, return_exceptions=True)
+
+    if loop.is_running():
+        try:
+            asyncio.run_coroutine_threadsafe(drain(), loop).result(timeout)
+        except Exception:  # already failing; the temporary goes anyway
+            pass
 
 
 def _codec_id(codec) -> str | None:
