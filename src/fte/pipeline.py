@@ -211,6 +211,8 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     t_start = time.perf_counter()
     with OutputFolder(out, overwrite=rq.overwrite) as folder:
         folder.check_foreign()
+        if not rq.resume:  # shards of a dead run (the lock is held: nobody is writing them)
+            shutil.rmtree(out / SHARDS_DIR, ignore_errors=True)
         staging = Staging(folder)
         try:
             ctx = run_context(spec, rep)

@@ -266,12 +266,12 @@ class Staging:
 
         self.verify()
         old = self.folder.manifest().get("written", {})
+        mine = set(self.names())
         for w in self.writers:
             w.publish()
         for name, tmp in self.paths.items():
             move_into_place(tmp, self.folder.path / name)
         self.paths = {}
-        mine = set(self.names())
         for name in old:  # fte's outputs of an earlier run this run did not write
             if name not in mine and name not in _INTERNAL:
                 _remove(self.folder.path / name)

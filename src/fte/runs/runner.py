@@ -16,6 +16,7 @@ the retry and report path in tests.
 from __future__ import annotations
 
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,8 +49,12 @@ def run_one(work, arg, shard: Shard, root: str, key: str) -> int:
     if str(shard.start) in fail:
         raise RuntimeError(f"injected failure of shard {shard.describe()} (FTE_FAIL_SHARDS)")
     folder = fresh_folder(root / shard.name)
-    work(arg, shard.start, shard.stop, folder)
-    mark_complete(folder, shard, key)
+    try:
+        work(arg, shard.start, shard.stop, folder)
+        mark_complete(folder, shard, key)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)  # a failed shard leaves no half-written files
+        raise
     return shard.n
 
 

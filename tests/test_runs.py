@@ -1,0 +1,293 @@
+"""Runs at scale (fte.runs): shards merged into the files an unsharded run writes, resume, Ray,
+failed shards, the output folder's lock, stale temporaries, foreign files, a full disk."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from _outputs import differences, read_outputs
+from fte.errors import FteError
+from fte.examples import write_example
+from fte.pipeline import run_synth
+from fte.runs.folder import SHARDS_DIR
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+FAST = dict(quiet=True, plots=False, formats=("dp-zarr", "lerobot"), render=False)
+
+
+@pytest.fixture(scope="module")
+def task(tmp_path_factory) -> Path:
+    """write-a, outside every output folder (so every run records the same expert path)."""
+    d = tmp_path_factory.mktemp("task")
+    return write_example("write-a", d, scene_assets=False)
+
+
+@pytest.fixture(scope="module")
+def reference(task, tmp_path_factory) -> dict:
+    """An unsharded run of 12 demos: demos.h5, dataset.zarr, lerobot/."""
+    out = tmp_path_factory.mktemp("ref")
+    run_synth(task, out, num_demos=12, **FAST)
+    assert not (out / SHARDS_DIR).exists()
+    return read_outputs(out)
+
+
+@pytest.mark.parametrize("size", [1, 5, 12])
+def test_shards_merge_into_the_unsharded_files(task, reference, tmp_path, size):
+    run_synth(task, tmp_path, num_demos=12, shard_size=size, **FAST)
+    assert differences(reference, read_outputs(tmp_path)) == []
+    assert not (tmp_path / SHARDS_DIR).exists()  # removed once published
+
+
+def test_a_failing_shard_is_retried_reported_and_resumed(task, reference, tmp_path, monkeypatch):
+    monkeypatch.setenv("FTE_FAIL_SHARDS", "4")
+    with pytest.raises(FteError, match=r"1 of 3 shards failed \(demos 4\.\.7 after 3 attempts.*--resume"):
+        run_synth(task, tmp_path, num_demos=12, shard_size=4, **FAST)
+    root = tmp_path / SHARDS_DIR
+    assert not (tmp_path / "demos.h5").exists() and not (tmp_path / "metrics.json").exists()
+    done = {p.parent.name: p.stat().st_mtime_ns for p in root.glob("shard-*/shard.json")}
+    assert sorted(done) == ["shard-0000000-0000004", "shard-0000008-0000012"]
+    monkeypatch.delenv("FTE_FAIL_SHARDS")
+    seen = []
+    import fte.runs.runner as runner
+
+    orig = runner.run_one
+    monkeypatch.setattr(runner, "run_one", lambda work, arg, s, r, k: seen.append(s.start) or orig(work, arg, s, r, k))
+    run_synth(task, tmp_path, num_demos=12, resume=True, **FAST)  # the shard size comes from the run
+    assert seen == [4]
+    assert differences(reference, read_outputs(tmp_path)) == []
+
+
+def test_resume_redoes_a_shard_whose_files_do_not_verify(task, tmp_path, monkeypatch):
+    monkeypatch.setenv("FTE_FAIL_SHARDS", "8")
+    with pytest.raises(FteError):
+        run_synth(task, tmp_path, num_demos=12, shard_size=4, **FAST)
+    monkeypatch.delenv("FTE_FAIL_SHARDS")
+    bad = tmp_path / SHARDS_DIR / "shard-0000004-0000008" / "demos.h5"
+    bad.write_bytes(bad.read_bytes()[:-10] + b"x" * 10)  # a half-written file
+    import fte.runs.runner as runner
+
+    seen, orig = [], runner.run_one
+    monkeypatch.setattr(runner, "run_one", lambda work, arg, s, r, k: seen.append(s.start) or orig(work, arg, s, r, k))
+    run_synth(task, tmp_path, num_demos=12, resume=True, **FAST)
+    assert sorted(seen) == [4, 8]
+
+
+def test_resume_refuses_shards_of_other_settings(task, tmp_path, monkeypatch):
+    monkeypatch.setenv("FTE_FAIL_SHARDS", "0")
+    with pytest.raises(FteError):
+        run_synth(task, tmp_path, num_demos=8, shard_size=4, **FAST)
+    monkeypatch.delenv("FTE_FAIL_SHARDS")
+    with pytest.raises(FteError, match="other settings"):
+        run_synth(task, tmp_path, num_demos=8, seed=3, resume=True, **FAST)
+
+
+def _ray():
+    return pytest.importorskip("ray", reason="the Ray tests need the 'ray' extra (pip install 'follow-the-expert[ray]')")
+
+
+def test_ray_two_workers_write_the_unsharded_files(task, reference, tmp_path):
+    _ray()
+    run_synth(task, tmp_path, num_demos=12, shard_size=5, workers=2, **FAST)
+    assert differences(reference, read_outputs(tmp_path)) == []
+
+
+@pytest.mark.slow
+def test_ray_one_worker_and_a_failing_task(task, reference, tmp_path, monkeypatch):
+    _ray()
+    run_synth(task, tmp_path / "one", num_demos=12, shard_size=5, workers=1, **FAST)
+    assert differences(reference, read_outputs(tmp_path / "one")) == []
+    monkeypatch.setenv("FTE_FAIL_SHARDS", "5")
+    with pytest.raises(FteError, match=r"demos 5\.\.9 after 3 attempts"):
+        run_synth(task, tmp_path / "fail", num_demos=12, shard_size=5, workers=2, **FAST)
+    done = sorted(p.parent.name for p in (tmp_path / "fail" / SHARDS_DIR).glob("shard-*/shard.json"))
+    assert done == ["shard-0000000-0000005", "shard-0000010-0000012"]
+
+
+def test_single_process_path_does_not_import_ray(task, tmp_path):
+    code = ("import sys\nfrom fte.pipeline import run_synth\n"
+            f"run_synth({str(task)!r}, {str(tmp_path)!r}, num_demos=4, shard_size=2, quiet=True, plots=False, "
+            "render=False)\nprint('ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(SRC)})
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+# the output folder ---------------------------------------------------------------------------
+def _hold_lock(out: Path):
+    code = ("import sys, time\nfrom fte.runs.folder import OutputFolder\n"
+            f"with OutputFolder({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)\n")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONPATH": str(SRC)})
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_second_run_into_a_locked_folder_fails_at_once(task, tmp_path):
+    stale = tmp_path / ".demos.h5.abc123.tmp"
+    p = _hold_lock(tmp_path)
+    try:
+        stale.write_bytes(b"being written by the other run")
+        t0 = time.perf_counter()
+        with pytest.raises(FteError, match=rf"another fte run \(pid {p.pid}\) is writing into this folder"):
+            run_synth(task, tmp_path, num_demos=2, **FAST)
+        assert time.perf_counter() - t0 < 5  # at once, before any work
+        assert stale.exists()  # the other run's temporary is left alone
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_stale_temporaries_of_a_dead_run_are_removed(task, tmp_path):
+    (tmp_path / ".demos.h5.k2j3h4.tmp").write_bytes(b"x")
+    (tmp_path / ".dataset.zarr.a1b2c3.tmp").mkdir()
+    (tmp_path / ".dataset.zarr.a1b2c3.tmp" / ".zgroup").write_text("{}")
+    (tmp_path / ".lerobot.zz9.tmp" / "meta").mkdir(parents=True)
+    (tmp_path / ".metrics.json.tmp-4242").write_text("{")
+    (tmp_path / SHARDS_DIR / "shard-0000000-0000002").mkdir(parents=True)
+    run_synth(task, tmp_path, num_demos=2, **FAST)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".fte-manifest.json", ".fte.lock", "dataset.zarr",
+                                                          "demos.h5", "lerobot", "metrics.json"]
+
+
+def test_foreign_files_are_refused_unless_overwrite(task, tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(FteError, match=r"holds files fte did not write for this run \(notes\.txt\)"):
+        run_synth(task, tmp_path, num_demos=2, **FAST)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".fte.lock", "notes.txt"]
+    run_synth(task, tmp_path, num_demos=2, overwrite=True, **FAST)
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # accepted, not removed
+    (tmp_path / "notes.txt").unlink()
+    run_synth(task, tmp_path, num_demos=2, **FAST)  # fte's own outputs: no --overwrite needed
+    # a file put inside an output fte wrote makes it foreign
+    (tmp_path / "dataset.zarr" / "extra.bin").write_bytes(b"1")
+    with pytest.raises(FteError, match="dataset.zarr"):
+        run_synth(task, tmp_path, num_demos=2, **FAST)
+
+
+def test_stale_outputs_of_another_task_are_cleared(task, tmp_path):
+    run_synth(task, tmp_path, num_demos=2, quiet=True, render=False, formats=("lerobot",))
+    assert (tmp_path / "plots" / "letters.png").exists() and (tmp_path / "lerobot").exists()
+    cfg = yaml.safe_load(task.read_text())
+    cfg.pop("writing", None)
+    other = task.parent / "no_writing.yaml"
+    other.write_text(yaml.safe_dump(cfg))
+    run_synth(other, tmp_path, num_demos=2, quiet=True, render=False)
+    assert not (tmp_path / "plots" / "letters.png").exists()  # the old plots/ went with the old run
+    assert not (tmp_path / "lerobot").exists()  # not written by this run: fte's stale output
+    assert (tmp_path / "plots" / "segments.png").exists()
+
+
+def _fte(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "fte.cli", *map(str, args)], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(SRC), **kw.pop("env", {})}, **kw)
+
+
+def test_an_edited_example_is_never_overwritten(tmp_path):
+    r = _fte("synth", "--example", "write-a", "--out", tmp_path, "--num-demos", "2", "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    r = _fte("synth", "--example", "write-a", "--out", tmp_path, "--num-demos", "2", "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr  # unchanged: reused
+    y = tmp_path / "example" / "task.yaml"
+    y.write_text(y.read_text().replace("num_demos: 256", "num_demos: 3"))
+    before = y.read_text()
+    for extra in ([], ["--overwrite"]):
+        r = _fte("synth", "--example", "write-a", "--out", tmp_path, "--num-demos", "2", "--quiet", *extra)
+        assert r.returncode == 1 and r.stderr.startswith("fte: error: ") and "does not overwrite" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert y.read_text() == before
+    r = _fte("synth", y, "--out", tmp_path, "--quiet", "--no-plots")  # the edited task runs as asked
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "metrics.json").read_text())["num_demos"] == 3
+
+
+# a full disk ---------------------------------------------------------------------------------
+def _assert_nothing_published(out: Path):
+    left = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    assert set(left) <= {".fte.lock", ".fte-manifest.json", SHARDS_DIR}, left
+    # only completed shards stay (for --resume); nothing half-written
+    shards = [p for p in (out / SHARDS_DIR).glob("shard-*") if p.is_dir()]
+    assert all((p / "shard.json").exists() for p in shards), shards
+
+
+def test_no_space_in_process_publishes_nothing(task, tmp_path, monkeypatch):
+    # The last writer to finish hits a full disk: the others are finished but must not be published.
+    from fte.io.lerobot import LeRobotWriter
+
+    def full(self):
+        raise OSError(errno.ENOSPC, "No space left on device", str(self._tmp))
+
+    monkeypatch.setattr(LeRobotWriter, "_finish", full)
+    for kw in ({}, {"shard_size": 1}):
+        with pytest.raises(FteError) as e:
+            run_synth(task, tmp_path, num_demos=3, **FAST, **kw)
+        assert str(e.value) == f"{tmp_path}: no space left on device"
+        _assert_nothing_published(tmp_path)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    d = tmp_path / "disk"
+    d.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a 2 MB tmpfs needs root")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    yield d
+    subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.mark.parametrize("args", [[], ["--shard-size", "16"]])
+def test_a_full_disk_is_one_line_and_leaves_nothing(tiny_disk, args):
+    out = tiny_disk / "o"
+    r = _fte("synth", "--example", "write-a", "--num-demos", "64", "--out", out, "--quiet",
+             "--format", "dp-zarr", "--format", "lerobot", *args)
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [f"fte: error: {out}: no space left on device"]
+    _assert_nothing_published(out)
+    kept = sum(f.stat().st_size for f in (out / SHARDS_DIR).rglob("*") if f.is_file())  # completed shards
+    assert shutil.disk_usage(tiny_disk).used - kept < 200_000  # every temporary removed
+
+
+# kill and resume, rendered ----------------------------------------------------------------------
+@pytest.mark.slow
+def test_kill_after_the_first_shard_then_resume(tmp_path):
+    d = tmp_path / "task"
+    write_example("push-pick-place", d, scene_assets=False)
+    cfg = yaml.safe_load((d / "task.yaml").read_text())
+    cam = {**cfg["cameras"][0], "width": 64, "height": 48}
+    cfg["cameras"] = [cam]
+    small = d / "small.yaml"
+    small.write_text(yaml.safe_dump(cfg))
+    args = ["synth", small, "--num-demos", "12", "--quiet", "--no-plots"]
+    ref = tmp_path / "ref"
+    r = _fte(*args, "--out", ref)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "fte.cli", *map(str, args), "--out", str(out), "--shard-size", "4"],
+                         env={**os.environ, "PYTHONPATH": str(SRC)}, stderr=subprocess.PIPE)
+    deadline = time.time() + 600
+    while not list((out / SHARDS_DIR).glob("shard-*/shard.json")):
+        assert p.poll() is None and time.time() < deadline, p.stderr.read() if p.poll() is not None else "timeout"
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert not (out / "demos.h5").exists()
+    done = sorted(x.parent.name for x in (out / SHARDS_DIR).glob("shard-*/shard.json"))
+    assert done and len(done) < 3
+    r = _fte(*args, "--out", out, "--resume")
+    assert r.returncode == 0, r.stderr
+    a, b = read_outputs(ref), read_outputs(out)
+    assert a["dataset.zarr"]["data/rgb_images_0"].shape == (sum(a["dataset.zarr"]["meta/episode_ends"][-1:]), 48, 64, 3)
+    assert differences(a, b) == []
