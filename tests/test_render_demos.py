@@ -165,7 +165,7 @@ def test_interrupted_render_leaves_nothing_finished(tmp_path, monkeypatch):
     assert rc == 130
     left = sorted(p.name for p in out.iterdir())
     assert "demos.h5" not in left and "dataset.zarr" not in left and "lerobot" not in left
-    assert not [p for p in left if p.startswith(".")]  # no temporaries either
+    assert not [p for p in left if p.startswith(".") and p != ".fte.lock"]  # no temporaries either (the lock file stays)
 
 
 @pytest.fixture(scope="module")

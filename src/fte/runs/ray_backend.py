@@ -15,8 +15,7 @@ from pathlib import Path
 
 from ..errors import FteError
 from ..extras import require
-from .runner import ShardFailure, attempts, run_one
-from .shards import Shard
+from .shards import Shard, ShardFailure, attempts, run_one
 
 __all__ = ["run_on_ray"]
 

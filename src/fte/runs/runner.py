@@ -15,52 +15,13 @@ the retry and report path in tests.
 
 from __future__ import annotations
 
-import os
-import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FteError
 from .folder import is_no_space
-from .shards import Shard, fresh_folder, mark_complete, shard_complete
+from .shards import Shard, ShardFailure, attempts, run_one, shard_complete
 
 __all__ = ["run_one", "run_shards", "ShardFailure"]
-
-
-@dataclass(frozen=True)
-class ShardFailure:
-    shard: Shard
-    error: str
-    attempts: int
-
-
-def _attempt(root: Path, shard: Shard) -> int:
-    log = root / f"{shard.name}.attempts"
-    with open(log, "a") as f:
-        f.write(f"{os.getpid()}\n")
-    return sum(1 for _ in open(log))
-
-
-def run_one(work, arg, shard: Shard, root: str, key: str) -> int:
-    """Run one shard into ``root/<shard.name>`` and mark it complete; returns its demo count."""
-    root = Path(root)
-    _attempt(root, shard)
-    fail = {s.strip() for s in os.environ.get("FTE_FAIL_SHARDS", "").split(",") if s.strip()}
-    if str(shard.start) in fail:
-        raise RuntimeError(f"injected failure of shard {shard.describe()} (FTE_FAIL_SHARDS)")
-    folder = fresh_folder(root / shard.name)
-    try:
-        work(arg, shard.start, shard.stop, folder)
-        mark_complete(folder, shard, key)
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)  # a failed shard leaves no half-written files
-        raise
-    return shard.n
-
-
-def attempts(root: Path, shard: Shard) -> int:
-    log = root / f"{shard.name}.attempts"
-    return sum(1 for _ in open(log)) if log.exists() else 0
 
 
 def run_shards(work, arg, shards: list[Shard], root: Path, key: str, *, workers: int | None = None,

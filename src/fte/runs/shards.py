@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import FteError
 
-__all__ = ["Shard", "shard_ranges", "shard_complete", "mark_complete", "EpisodeStore", "save_result", "load_result",
+__all__ = ["Shard", "ShardFailure", "run_one", "attempts", "shard_ranges", "shard_complete", "mark_complete", "EpisodeStore", "save_result", "load_result",
            "concat_results", "save_contact", "load_contact", "SHARD_FILE"]
 
 SHARD_FILE = "shard.json"
@@ -112,6 +112,42 @@ def fresh_folder(folder: Path) -> Path:
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
     return folder
+
+
+@dataclass(frozen=True)
+class ShardFailure:
+    shard: Shard
+    error: str
+    attempts: int
+
+
+def _attempt(root: Path, shard: Shard) -> int:
+    log = root / f"{shard.name}.attempts"
+    with open(log, "a") as f:
+        f.write(f"{os.getpid()}\n")
+    return sum(1 for _ in open(log))
+
+
+def run_one(work, arg, shard: Shard, root: str, key: str) -> int:
+    """Run one shard into ``root/<shard.name>`` and mark it complete; returns its demo count."""
+    root = Path(root)
+    _attempt(root, shard)
+    fail = {s.strip() for s in os.environ.get("FTE_FAIL_SHARDS", "").split(",") if s.strip()}
+    if str(shard.start) in fail:
+        raise RuntimeError(f"injected failure of shard {shard.describe()} (FTE_FAIL_SHARDS)")
+    folder = fresh_folder(root / shard.name)
+    try:
+        work(arg, shard.start, shard.stop, folder)
+        mark_complete(folder, shard, key)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)  # a failed shard leaves no half-written files
+        raise
+    return shard.n
+
+
+def attempts(root: Path, shard: Shard) -> int:
+    log = root / f"{shard.name}.attempts"
+    return sum(1 for _ in open(log)) if log.exists() else 0
 
 
 # episodes and frames ----------------------------------------------------------------------------
