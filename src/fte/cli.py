@@ -92,6 +92,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also run with avoidance switched the other way and report both in metrics.json")
     s.add_argument("--quiet", action="store_true", help="no progress output")
     s.add_argument("--no-report", action="store_true", help="do not write report.html")
+    s.add_argument("--shard-size", type=int, metavar="K",
+                   help="run in shards of K demos, each written on its own and merged at the end into the same "
+                        "files (resumable; default 8 when --workers, --ray-address or --resume is given)")
+    s.add_argument("--workers", type=int, metavar="N",
+                   help="run the shards on a local Ray instance with N CPUs (pip install 'follow-the-expert[ray]')")
+    s.add_argument("--ray-address", metavar="ADDR", default=os.environ.get("RAY_ADDRESS") or None,
+                   help="run the shards on the Ray cluster at ADDR (default: $RAY_ADDRESS); --out must be a path "
+                        "every node can reach")
+    s.add_argument("--resume", action="store_true",
+                   help="keep the completed, checksum-verified shards of an interrupted run into --out and redo the rest")
+    s.add_argument("--overwrite", action="store_true",
+                   help="accept an --out folder holding files fte did not write (same-named ones are replaced)")
 
     bn = sub.add_parser("bench", help="run FTE and the baselines on the same samples and compare them")
     bn.add_argument("task", nargs="?", type=Path, metavar="TASK.yaml", help="task config file")
@@ -163,7 +175,9 @@ def _validate_synth(a):
     request = SynthRequest(num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
                            include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
                            compare_oa=a.compare_oa, render=a.render, formats=tuple(a.formats),
-                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles)
+                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles,
+                           shard_size=a.shard_size, workers=a.workers, resume=a.resume, ray_address=a.ray_address,
+                           overwrite=a.overwrite)
     cfg, expert = _task_of(a)
     check_synth(cfg, cfg.synth.num_demos if a.num_demos is None else a.num_demos, a.out, expert=expert)
     return request
@@ -181,20 +195,34 @@ def _task_of(a):
 
 
 def _cmd_synth(a) -> int:
-    from .examples import write_example
+    import shutil
+
     from .pipeline import run_synth
+    from .runs.folder import OutputFolder, is_no_space, no_space_error, write_example_checked
 
     request = _validate_synth(a)  # every option is checked before anything is written
-    task = a.task
-    if a.example:
-        task = write_example(a.example, a.out / "example", scene_assets=False)
-    res = run_synth(task, a.out, request)
-    if not a.no_report:
-        from .report import write_synth_report
+    # The folder is locked and checked before the example is written into it (run_synth re-enters the lock).
+    with OutputFolder(a.out, overwrite=a.overwrite) as folder:
+        task = a.task
+        new_example = a.example and not (a.out / "example").exists()
+        try:
+            if a.example:
+                folder.check_foreign()
+                task = write_example_checked(a.example, a.out)
+            res = run_synth(task, a.out, request)
+        except BaseException as e:
+            if new_example:  # a failed run leaves nothing of its own behind
+                shutil.rmtree(a.out / "example", ignore_errors=True)
+            if is_no_space(e):
+                raise no_space_error(a.out) from None
+            raise
+        if not a.no_report:
+            from .report import write_synth_report
 
-        page = write_synth_report(a.out)
-        if not a.quiet:
-            print(f"wrote {page}")
+            page = write_synth_report(a.out)
+            folder.add_written(page.name)  # fte's own output: a later run into --out may replace it
+            if not a.quiet:
+                print(f"wrote {page}")
     if not a.quiet:
         _print_summary(res.summary)
     return 0
