@@ -58,6 +58,9 @@ def test_rotated_object_renders_like_the_object_captured_rotated():
     assert _psnr(c.rgb, b.rgb) < 35.0
 
 
+SPOT_JOINTS = ["arm_sh0", "arm_sh1", "arm_el0", "arm_el1", "arm_wr0", "arm_wr1", "arm_f1x"]
+
+
 def test_gripper_opens_and_closes():
     from fte.scene.gripper import procedural_gripper
 
@@ -117,7 +120,11 @@ def test_render_writes_images_and_datasets(rendered_run):
         assert f["data"].attrs["fte_h5_images"] == False  # noqa: E712 (numpy bool)
         assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_0", "images_1"]
         assert f["data"].attrs["fte_rot6d"] == "columns" and f["data"].attrs["fte_action"] == "delta"
-        assert f["data"].attrs["fte_joint_states"] == "absent" and "arm_q" not in g["obs"]
+        # the example's robot (the Spot Arm): its joints, arm then gripper, as in the paper's files
+        assert f["data"].attrs["fte_joint_states"] == "obs/arm_q" and g["obs/arm_q"].shape == (t_n, 7)
+        assert [n.decode() for n in f["arm_joint_names"][()]] == SPOT_JOINTS
+        assert g.attrs["fte_feasible"] and json.loads(g.attrs["fte_infeasible_reasons"]) == []
+        arm_q = g["obs/arm_q"][()]
         t = g["obs/t"][:, 0]
         assert np.median(np.diff(t)) == pytest.approx(0.2)  # the dataset rate, not 30 Hz
         assert "front" in json.loads(g.attrs["fte_camera_perturbation"])
@@ -129,11 +136,14 @@ def test_render_writes_images_and_datasets(rendered_run):
     assert len(ends) == 2 and z["data/rgb_images_0"].shape == (ends[-1], 48, 64, 3)
     assert z["data/rgb_images_1"].attrs["camera"] == "wrist"
     assert z["data/rgb_images_0"][t_n // 2].std() > 5  # a scene, not a blank frame
-    assert z.attrs["fte"]["joint_states"] == "absent" and "lowdim_joint_states" not in z["data"]
+    js = z["data/lowdim_joint_states"]
+    assert js.shape == (ends[-1], 7) and js.dtype == np.float32
+    np.testing.assert_array_equal(js[ends[0]:ends[1]], arm_q)  # demo_1 is the second episode
     assert json.loads(open(str(out / "dataset.zarr" / "data" / "rgb_images_0" / ".zarray")).read())["compressor"]["id"] == "blosc"
     assert z["data/action"].shape == (ends[-1], 10)
     info = json.loads((out / "lerobot" / "meta" / "info.json").read_text())
     assert info["total_episodes"] == 2 and info["total_frames"] == int(ends[-1]) and info["fps"] == 5
+    assert info["features"]["observation.state.joint_position"]["names"] == SPOT_JOINTS
     assert (out / "lerobot" / "videos" / "observation.images.wrist" / "chunk-000" / "file-000.mp4").is_file()
     assert (out / "plots" / "contact_front.png").stat().st_size > 1000
     m = json.loads((out / "metrics.json").read_text())
@@ -207,7 +217,8 @@ def test_output_options_reach_every_file(rendered_custom):
     np.testing.assert_allclose(act[:-1, 3:9], np.concatenate([m[1:, 0, :], m[1:, 1, :]], 1), atol=2e-6)
 
     z = zarr.open(str(out / "dataset.zarr"), mode="r")
-    assert set(z["data"].array_keys()) == {"action", "lowdim_ee_states", "rgb_images_0", "rgb_images_2"}
+    assert set(z["data"].array_keys()) == {"action", "lowdim_ee_states", "lowdim_joint_states", "rgb_images_0",
+                                           "rgb_images_2"}
     assert z.attrs["fte"]["rot6d"] == "rows" and z.attrs["fte"]["action"] == "absolute"
     zcfg = json.loads((out / "dataset.zarr" / "data" / "rgb_images_2" / ".zarray").read_text())["compressor"]
     assert zcfg["id"] == "imagecodecs_jpegxl" and zcfg["distance"] == pytest.approx(jpegxl_distance(95))

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from .baselines.planner import PlannerOptions
 from .baselines.trajopt import TrajOptOptions
@@ -33,6 +33,7 @@ from .motion.segment import SegmentOptions
 from .motion.skill import DMPOptions
 from .options import Bounded, Pose, Vec3, format_validation
 from .options import OptionsModel as _Model
+from .robot.model import RobotOptions, robot_preset
 
 __all__ = [
     "Pose",
@@ -49,6 +50,7 @@ __all__ = [
     "GripperRenderConfig",
     "RenderConfig",
     "OutputConfig",
+    "RobotOptions",
     "TaskConfig",
     "load_config",
     "config_from_dict",
@@ -146,6 +148,9 @@ class RenderConfig(_Model):
     renderer: Literal["auto", "cpu", "gsplat"] = "auto"
     background: tuple[float, float, float] = (0.93, 0.93, 0.95)
     gripper: GripperRenderConfig = GripperRenderConfig()
+    #: Render the robot's arm (its URDF's visual meshes, posed per frame) and its own gripper
+    #: instead of ``gripper`` (None: when the task has a ``robot``).
+    robot: bool | None = None
 
 
 class OutputConfig(_Model):
@@ -230,7 +235,23 @@ class TaskConfig(_Model):
     output: OutputConfig = OutputConfig()
     planner: PlannerOptions = PlannerOptions()
     trajopt: TrajOptOptions = TrajOptOptions()
+    #: The robot (:class:`~fte.robot.RobotOptions`; ``urdf`` relative to this file), or a packaged
+    #: one by name (``robot: spot_arm``, or ``{preset: spot_arm, base: ...}`` to replace fields).
+    robot: RobotOptions | None = None
     base_dir: Path = Path(".")
+
+    @field_validator("robot", mode="before")
+    @classmethod
+    def _robot_preset(cls, v):
+        if isinstance(v, str):
+            v = {"preset": v}
+        if isinstance(v, dict) and "preset" in v:
+            kw = {k: x for k, x in v.items() if k != "preset"}
+            try:
+                return robot_preset(str(v["preset"]), **kw)
+            except FteError as e:
+                raise ValueError(str(e)) from None
+        return v
 
     @model_validator(mode="after")
     def _refs(self):
@@ -247,6 +268,8 @@ class TaskConfig(_Model):
                 raise ValueError(f"perturb.objects: unknown object {name!r}; known: {sorted(self.objects)}")
         if self.writing and self.writing.object and self.writing.object not in self.objects:
             raise ValueError(f"writing.object: unknown object {self.writing.object!r}")
+        if self.render.robot and self.robot is None:
+            raise ValueError("render.robot: true needs a 'robot' section")
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ValueError(f"cameras: names must be unique, got {names}")

@@ -101,6 +101,8 @@ def synthesize_method(
     batch_size: int | None = None,
     progress=None,
     planner_obstacles: bool = False,
+    index=None,
+    attempt=0,
 ) -> SynthResult:
     """Synthesize ``num_demos`` demos with ``method`` (one of :data:`METHODS`).
 
@@ -117,6 +119,11 @@ def synthesize_method(
     progress : callable ``(done, total)``, optional
     planner_obstacles : bool
         ``planner`` plans against the density field.
+    index : (n,) int array, optional
+        Synthesize these demo indices (instead of ``0 .. num_demos - 1``).
+    attempt : int or (n,) int array
+        Redraw number per demo (see :func:`~fte.motion.perturb.sample_perturbations`; 0: the
+        first draw).
     """
     if method not in METHODS:
         raise FteError(f"method: unknown {method!r}; expected one of {', '.join(METHODS)}")
@@ -124,9 +131,11 @@ def synthesize_method(
         raise FteError(f"{plan.name}: method {method!r}{' with obstacles' if planner_obstacles else ''} needs a scene "
                        "(the task has no 'scene' section)")
     n = plan.num_demos if num_demos is None else int(num_demos)
+    if index is not None:
+        n = len(index)
     seed = plan.seed if seed is None else int(seed)
     bs = plan.batch_size if batch_size is None else int(batch_size)
-    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed)
+    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed, index=index, attempt=attempt)
     goals = goals_from_perturbations(model, plan.perturb, pb)
     poses = object_poses(plan.perturb, pb)
     ctx = None

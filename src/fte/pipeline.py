@@ -27,7 +27,8 @@ from .progress import Reporter
 from .task.outputs import FORMATS, OutputPlan, write_outputs
 from .task.plan import plan_task
 
-__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method"]
+__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "SynthRequest", "SynthOutputs", "resolve_method",
+           "robot_stage", "RobotStage"]
 
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
@@ -63,6 +64,8 @@ class SynthRequest:
     method : ``fte``, ``fte-oa``, ``planner`` or ``trajopt`` (default: ``fte-oa`` when the task has a
         scene and avoidance is on, else ``fte``); see :mod:`fte.methods`
     planner_obstacles : the planner plans against the density field
+    keep_infeasible : with a ``robot``, write demos the robot cannot run flagged (``fte_feasible``
+        false, ``fte_infeasible_reasons``) instead of redrawing them
     """
 
     num_demos: int | None = None
@@ -78,6 +81,7 @@ class SynthRequest:
     renderer: str | None = None
     method: str | None = None
     planner_obstacles: bool = False
+    keep_infeasible: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "formats", tuple(self.formats or ()))
@@ -207,10 +211,13 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     if rq.compare_oa and scene is not None:
         other = run("fte" if oa_on else "fte-oa",
                     f"synthesizing with obstacle avoidance {'off' if oa_on else 'on'} for comparison")
+    res, joints = robot_stage(cfg, demo, model, plan, res, method=method, seed=seed, scene=scene, request=rq,
+                              reporter=rep)
+    n = res.batch.n
 
     # demos.h5 in the teleop schema (and images, datasets), streamed demo by demo.
     oplan = OutputPlan(out_dir=out, formats=fmts, render=do_render, include_expert=keep_expert, method=method,
-                       renderer=rq.renderer)
+                       renderer=rq.renderer, **({} if joints is None else joints.output_fields))
     with rep.stage("writing demos.h5" + (" with rendered images" if do_render else "")
                    + (f" and {', '.join(fmts)}" if fmts else "")):
         written = write_outputs(cfg, demo, model, res, oplan, scene=scene, reporter=rep)
@@ -225,6 +232,8 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
         extra["obstacle_avoidance"] = oa_on
         extra["collision_rate"] = float(np.mean(per["collided"]))
         extra["rho_th"] = cfg.avoid.rho_th
+    if joints is not None:
+        extra["robot"] = joints.stage.report
     extra["outputs"] = {"demos_h5": str(h5), "rate_hz": written["rate_hz"], "cameras": list(written["cameras"]),
                         **{k: str(written[k]) for k in ("dp_zarr", "lerobot") if k in written}}
     if other is not None:
@@ -256,6 +265,52 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     return SynthOutputs(out, h5, mj, tuple(figs), report["summary"])
 
 
+@dataclass(frozen=True, eq=False)
+class RobotStage:
+    """What :func:`robot_stage` hands to the writers: the stage's result and the loaded robot."""
+
+    stage: object  # fte.joint_space.JointSpaceResult
+    robot: object  # fte.robot.Robot
+    render: bool
+
+    @property
+    def output_fields(self) -> dict:
+        """The :class:`~fte.task.outputs.OutputPlan` fields the robot sets."""
+        return {"joint_names": self.stage.joint_names, "demo_attrs": self.stage.demo_attrs,
+                "robot": self.robot if self.render else None}
+
+
+def robot_stage(cfg: TaskConfig, demo: Demo, model: SkillModel, plan, res: SynthResult, *, method: str, seed: int,
+                scene=None, request: SynthRequest | None = None, reporter=None) -> tuple[SynthResult, RobotStage | None]:
+    """The robot stage of a synth run (between synthesis and writing): nothing without ``robot``.
+
+    Loads the task's robot, solves IK along every demo, checks feasibility and arm collisions and
+    redraws what the robot cannot run (:func:`fte.joint_space.joint_space`). Every error (a bad
+    URDF, a missing mesh, an unknown frame or joint, a base pose out of reach, ``arm_q`` of the
+    wrong width) is raised here, before anything is written.
+    """
+    if cfg.robot is None:
+        return res, None
+    from .joint_space import joint_space
+    from .task.robot import render_robot, task_robot
+
+    rq = request or SynthRequest()
+    rep = reporter or Reporter(True)
+    with rep.stage("the robot: IK, feasibility, arm collisions"):
+        robot = task_robot(cfg)
+        js = joint_space(robot, model, plan, res, demo, method=method, seed=seed, scene=scene,
+                         keep_infeasible=rq.keep_infeasible, batch_size=rq.batch_size,
+                         planner_obstacles=rq.planner_obstacles, reporter=rep)
+    r = js.report
+    a, b = r["before_rejection"], r["after_rejection"]
+    msg = (f"robot: IK solved {a['ik_success_samples']:.2%} of samples; {a['rejected_share']:.1%} of demos rejected "
+           f"at first draw, {r['redraws']['total']} redraws, {r['dropped']['count']} left out")
+    if "arm_collision_rate" in a:
+        msg += f"; arm collisions {a['arm_collision_rate']:.1%} before, {b['arm_collision_rate']:.1%} after"
+    rep.info(msg)
+    return js.result, RobotStage(js, robot, render_robot(cfg))
+
+
 def _compare_oa(oa_on: bool, this: tuple, other: tuple) -> dict:
     # The same demos with avoidance on and off: metrics of both runs and the DTW ratio.
     runs = {True: this, False: other} if oa_on else {True: other, False: this}
@@ -282,6 +337,12 @@ def batch_metrics(cfg: TaskConfig, demo: Demo, res: SynthResult) -> dict:
     if "collided" in b.extras:
         per["collided"] = b.extras["collided"].astype(bool)
         per["min_clearance"] = b.extras["clearance"]
+    if "robot_feasible" in b.extras:  # the robot stage (fte.joint_space)
+        per["robot_feasible"] = b.extras["robot_feasible"].astype(bool)
+        per["max_joint_speed_ratio"] = b.extras["joint_speed_ratio"]
+        if "arm_collided" in b.extras:
+            per["arm_collided"] = b.extras["arm_collided"].astype(bool)
+            per["arm_min_clearance"] = b.extras["arm_clearance"]
     return per
 
 

@@ -93,4 +93,7 @@ def config() -> dict:
         "render": {"enabled": True},
         "output": {"formats": ['dp-zarr', 'lerobot']},
         "synth": {"num_demos": 256, "seed": 0},
+        # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
+        # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.
+        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0]},
     }

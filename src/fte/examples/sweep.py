@@ -92,4 +92,7 @@ def config() -> dict:
         "cameras": cameras((1.15, 0.05, 0.5), (0.55, 0.05, 0.03)),
         "render": {"enabled": False},
         "synth": {"num_demos": 256, "seed": 0},
+        # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
+        # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.
+        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0]},
     }

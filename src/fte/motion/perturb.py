@@ -3,7 +3,10 @@
 Every demo ``i`` draws from its own generator ``numpy.random.default_rng([seed, i])`` in a fixed
 order (task, start, objects by name, segment goal noise, time scale), always drawing the same
 number of numbers per item, so demo ``i`` is the same whatever the number of demos, the batch
-size, the worker count, or which other perturbations are switched on.
+size, the worker count, or which other perturbations are switched on. A demo that is redrawn
+(e.g. infeasible for the robot, :mod:`fte.joint_space`) takes the next block of the same stream:
+attempt ``r`` of demo ``i`` is block ``r`` of ``default_rng([seed, i])``, so it depends only on
+``(seed, i, r)``, and attempt 0 is the first draw.
 
 A rigid perturbation is stored as its raw components (translation, m, and rotation vector, rad,
 along/about the axes of its frame); :func:`delta_transform` turns it into a 4x4 world-frame
@@ -120,6 +123,8 @@ class PerturbationBatch:
         Start-pose perturbation.
     time_scale : (N,) array
         Duration factor.
+    attempt : (N,) int array or None
+        Which block of each demo's stream was drawn (None: all 0, the first draw).
     """
 
     seed: int
@@ -130,6 +135,13 @@ class PerturbationBatch:
     task: np.ndarray
     start: np.ndarray
     time_scale: np.ndarray
+    attempt: np.ndarray | None = None
+
+    def take(self, idx) -> "PerturbationBatch":
+        """The samples of demos ``idx`` (slice or index array)."""
+        return PerturbationBatch(self.seed, self.index[idx], self.object_names, self.objects[idx],
+                                 self.goal_noise[idx], self.task[idx], self.start[idx], self.time_scale[idx],
+                                 None if self.attempt is None else self.attempt[idx])
 
     @property
     def n(self) -> int:
@@ -140,7 +152,7 @@ class PerturbationBatch:
         def rigid(v):
             return {"trans_m": [round(float(x), 6) for x in v[:3]],
                     "rotvec_deg": [round(float(np.degrees(x)), 4) for x in v[3:]]}
-        return {
+        rec = {
             "seed": int(self.seed),
             "index": int(self.index[i]),
             "objects": {nm: rigid(self.objects[i, j]) for j, nm in enumerate(self.object_names)},
@@ -149,11 +161,14 @@ class PerturbationBatch:
             "start": rigid(self.start[i]),
             "time_scale": float(self.time_scale[i]),
         }
+        if self.attempt is not None and int(self.attempt[i]):
+            rec["attempt"] = int(self.attempt[i])
+        return rec
 
 
 def sample_perturbations(spec: PerturbSpec, n_segments: int, n: int, seed: int,
-                         start_index: int = 0) -> PerturbationBatch:
-    """Draw the perturbations of demos ``start_index .. start_index + n - 1``.
+                         start_index: int = 0, *, index=None, attempt=0) -> PerturbationBatch:
+    """Draw the perturbations of demos ``start_index .. start_index + n - 1`` (or ``index``).
 
     Parameters
     ----------
@@ -163,16 +178,30 @@ def sample_perturbations(spec: PerturbSpec, n_segments: int, n: int, seed: int,
     n : int
     seed : int
     start_index : int
+    index : (n,) int array, optional
+        The demo indices to draw (instead of the range from ``start_index``).
+    attempt : int or (n,) int array
+        Redraw number per demo: attempt ``r`` is block ``r`` of the demo's own stream (the
+        numbers after ``r`` full draws), so it depends only on ``(seed, index, r)``; attempt 0
+        is the first draw.
     """
     p = spec.options
     names = tuple(sorted(p.objects))
     seg_noise = [spec.noise(k) for k in range(n_segments)]
     n_items = 2 + len(names) + n_segments
+    idx = np.arange(start_index, start_index + n) if index is None else np.asarray(index, dtype=np.int64).reshape(-1)
+    if len(idx) != n:
+        raise ValueError(f"sample_perturbations: {len(idx)} indices for n = {n}")
+    att = np.broadcast_to(np.asarray(attempt, dtype=np.int64), (n,))
+    if np.any(att < 0):
+        raise ValueError("sample_perturbations: attempt must be >= 0")
     # One small generator per demo is what makes demos independent of batching; each draws a
     # fixed block of uniforms (6 per rigid item, 1 for the time scale), mapped below all at once.
-    u = np.empty((n, n_items * 6 + 1))
+    # A redraw skips the blocks of the earlier attempts (drawing them is cheap and exact).
+    width = n_items * 6 + 1
+    u = np.empty((n, width))
     for i in range(n):
-        u[i] = demo_rng(seed, start_index + i).random(n_items * 6 + 1)
+        u[i] = demo_rng(seed, idx[i]).random(width * (int(att[i]) + 1))[width * int(att[i]):]
     blocks = u[:, :-1].reshape(n, n_items, 6)
     task = rigid_from_uniform(blocks[:, 0], p.task)
     start = rigid_from_uniform(blocks[:, 1], p.start)
@@ -183,8 +212,9 @@ def sample_perturbations(spec: PerturbSpec, n_segments: int, n: int, seed: int,
     if p.time_scale is not None and p.time_scale.sigma > 0:
         b = p.time_scale.bound if p.time_scale.bound is not None else min(2 * p.time_scale.sigma, 0.9)
         scale = 1.0 + truncnorm_from_uniform(u[:, -1], p.time_scale.sigma, b)
-    return PerturbationBatch(seed=int(seed), index=np.arange(start_index, start_index + n), object_names=names,
-                             objects=objs, goal_noise=noise, task=task, start=start, time_scale=scale)
+    return PerturbationBatch(seed=int(seed), index=idx.copy(), object_names=names,
+                             objects=objs, goal_noise=noise, task=task, start=start, time_scale=scale,
+                             attempt=None if not att.any() else att.copy())
 
 
 def delta_transform(raw: np.ndarray, ref: np.ndarray, frame: str = "world") -> np.ndarray:

@@ -12,6 +12,7 @@ Typical use (all arrays batched over N demos of T samples, task frame)::
 """
 
 from .align_target import robot_surface_points
+from .body import RobotBody
 from .collision import (
                         ArmCollisions,
                         CollisionPoints,
@@ -25,22 +26,24 @@ from .ik import IKResult, arm_q_of_demo, ik_first_pose, q0_from_demo, solve_ik
 from .kinematics import link_poses, tool_jacobians, tool_poses
 from .meshes import LinkMesh, load_meshes
 from .model import (
+                        PRESETS,
                         PoseOptions,
                         Robot,
                         RobotOptions,
                         load_robot,
                         panda_options,
                         panda_urdf,
+                        robot_preset,
                         spot_arm_options,
                         spot_arm_urdf,
 )
 from .surface import RobotSurface, posed_robot_gaussians, robot_surface
 
 __all__ = [
-    "ArmCollisions", "CollisionPoints", "Feasibility", "IKResult", "LinkMesh", "PoseOptions", "REASONS",
-    "Robot", "RobotOptions", "RobotSurface", "arm_collisions", "arm_collisions_from_density", "arm_q_of_demo",
+    "ArmCollisions", "CollisionPoints", "Feasibility", "IKResult", "LinkMesh", "PRESETS", "PoseOptions", "REASONS",
+    "Robot", "RobotBody", "RobotOptions", "RobotSurface", "arm_collisions", "arm_collisions_from_density", "arm_q_of_demo",
     "check_feasibility", "collision_points", "ik_first_pose", "joint_speeds", "link_poses", "load_meshes",
     "load_robot", "panda_options", "panda_urdf", "posed_collision_points", "posed_robot_gaussians",
-    "q0_from_demo", "robot_surface", "robot_surface_points", "solve_ik", "spot_arm_options", "spot_arm_urdf",
+    "q0_from_demo", "robot_preset", "robot_surface", "robot_surface_points", "solve_ik", "spot_arm_options", "spot_arm_urdf",
     "tool_jacobians", "tool_poses",
 ]

@@ -30,7 +30,7 @@ from ..errors import FteError, input_error
 
 __all__ = [
     "PoseOptions", "RobotOptions", "Chain", "Robot", "load_robot", "spot_arm_options", "spot_arm_urdf",
-    "panda_options", "panda_urdf", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
+    "panda_options", "panda_urdf", "PRESETS", "robot_preset", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
 ]
 
 JOINT_FIXED, JOINT_REVOLUTE, JOINT_PRISMATIC = 0, 1, 2
@@ -100,6 +100,15 @@ class RobotOptions:
     velocity_limits, acceleration_limits : tuple of float, optional
         Per arm joint, rad/s and rad/s^2 (m/s, m/s^2 for prismatic); default: the URDF's velocity
         limits, and no acceleration check (URDFs carry none).
+    reject_infeasible : bool
+        Synthesis with the robot (:mod:`fte.joint_space`): redraw a demo whose joint path is
+        infeasible (IK failure, joint limit, speed, acceleration); False keeps it, flagged.
+    max_redraws : int
+        Redraws per demo at most; a demo still infeasible after them is left out.
+    reject_arm_collisions : bool
+        Also redraw a demo whose arm (not only the end effector) meets an obstacle.
+    collision_points : int
+        Points sampled on the collision meshes for the arm collision check.
     """
 
     urdf: Annotated[str, Field(min_length=1)]
@@ -117,6 +126,10 @@ class RobotOptions:
     ik_restarts: Annotated[int, Field(ge=0, le=64)] = 8
     velocity_limits: Optional[tuple[Annotated[float, Field(gt=0)], ...]] = None
     acceleration_limits: Optional[tuple[Annotated[float, Field(gt=0)], ...]] = None
+    reject_infeasible: bool = True
+    max_redraws: Annotated[int, Field(ge=0, le=1000)] = 10
+    reject_arm_collisions: bool = False
+    collision_points: Annotated[int, Field(ge=1, le=100_000)] = 512
 
     @field_validator("gripper_joints", mode="before")
     @classmethod
@@ -333,6 +346,18 @@ def panda_options(**overrides) -> RobotOptions:
     )
     kw.update(overrides)
     return RobotOptions(**kw)
+
+
+#: Packaged (and registry) robots by name: ``robot: spot_arm`` in a task config, or
+#: ``robot: {preset: spot_arm, base: ...}`` with fields replaced.
+PRESETS = {"spot_arm": spot_arm_options, "panda": panda_options}
+
+
+def robot_preset(name: str, **overrides) -> RobotOptions:
+    """The :class:`RobotOptions` of a named robot (:data:`PRESETS`), fields replaced by ``overrides``."""
+    if name not in PRESETS:
+        raise input_error("robot", "preset", f"unknown robot {name!r}; known: {sorted(PRESETS)}")
+    return PRESETS[name](**overrides)
 
 
 # ----------------------------------------------------------------------------------------------

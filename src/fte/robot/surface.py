@@ -20,7 +20,7 @@ from .kinematics import link_poses
 from .meshes import load_meshes, sample_surface
 from .model import Robot
 
-__all__ = ["RobotSurface", "robot_surface", "posed_robot_gaussians", "TANGENT_RATIO", "THICKNESS_RATIO"]
+__all__ = ["RobotSurface", "robot_surface", "posed_robot_gaussians", "place_surface", "TANGENT_RATIO", "THICKNESS_RATIO"]
 
 #: Disc standard deviation along the surface / mean spacing (no holes at alpha 0.5 in the
 #: silhouette test; larger values only widen the rim at sharp edges).
@@ -145,17 +145,23 @@ def posed_robot_gaussians(robot: Robot, q: np.ndarray, gripper: float = 0.0, *,
     if q.shape != (robot.n,):
         raise input_error("posed_robot_gaussians", "q", f"expected ({robot.n},) arm joints, got {q.shape}")
     M = link_poses(robot, robot.full_q(q, float(gripper)))  # (J, 4, 4) task frame
-    R = M[s.joint, :3, :3]
-    means = np.einsum("gij,gj->gi", R, s.means) + M[s.joint, :3, 3]
-    qj = _mat_to_quat_wxyz(M[:, :3, :3])
-    quats = _quat_mul_wxyz(qj[s.joint], s.quats_wxyz)
-    rgb = s.rgb
+    return place_surface(s, np.arange(s.n), M, s.joint, shading, label)
+
+
+def place_surface(s: RobotSurface, idx: np.ndarray, M: np.ndarray, which: np.ndarray, shading: float = 0.3,
+                  label: str = "robot") -> GaussianScene:
+    """Surface Gaussians ``idx`` placed by task-frame poses: Gaussian ``idx[k]`` by ``M[which[k]]``
+    (``M`` (P, 4, 4)), with the baked light of :func:`posed_robot_gaussians`."""
+    R = M[which, :3, :3]
+    means = np.einsum("gij,gj->gi", R, s.means[idx]) + M[which, :3, 3]
+    quats = _quat_mul_wxyz(_mat_to_quat_wxyz(M[:, :3, :3])[which], s.quats_wxyz[idx])
+    rgb = s.rgb[idx]
     if shading > 0:
-        nw = np.einsum("gij,gj->gi", R, s.normals)
+        nw = np.einsum("gij,gj->gi", R, s.normals[idx])
         rgb = rgb * (1.0 - shading * (0.5 - 0.5 * (nw @ LIGHT)))[:, None]
     return GaussianScene(
         means=means.astype(np.float32), quats_wxyz=quats.astype(np.float32),
-        scales=s.scales.astype(np.float32), opacities=s.opacities.astype(np.float32),
+        scales=s.scales[idx].astype(np.float32), opacities=s.opacities[idx].astype(np.float32),
         sh=((np.clip(rgb, 0, 1) - 0.5) / SH_C0).astype(np.float32)[:, None, :],
-        labels=np.zeros(s.n, np.int32), label_names=(label,),
+        labels=np.zeros(len(idx), np.int32), label_names=(label,),
     )

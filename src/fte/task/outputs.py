@@ -64,6 +64,10 @@ class OutputPlan:
         Extra attributes of demos.h5's ``data`` group.
     joint_names : tuple of str
         Names of the arm joints in ``batch.extras["arm_q"]`` (default ``joint_<j>``).
+    demo_attrs : callable, optional
+        ``demo_attrs(i) -> dict``: extra attributes of demo ``i`` (the robot stage's feasibility flags).
+    robot : fte.robot.Robot, optional
+        Render this robot (posed by ``arm_q``) instead of the procedural gripper.
     """
 
     out_dir: Path
@@ -75,6 +79,8 @@ class OutputPlan:
     contact_demos: int = 6
     extra_attrs: dict = field(default_factory=dict)
     joint_names: tuple[str, ...] = ()
+    demo_attrs: object = None
+    robot: object = None
 
 
 def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
@@ -102,7 +108,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         from ..scene.render.demos import camera_perturbations
         from .render import demo_renderer
 
-        renderer = demo_renderer(cfg, scene, plan.renderer)
+        renderer = demo_renderer(cfg, scene, plan.renderer, robot=plan.robot)
         cams = renderer.camera_names
     resample = plan.render or bool(plan.formats)
     key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
@@ -171,6 +177,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                 "fte_goals_quat_xyzw": b.goals.quat_xyzw[i],
                 "fte_object_poses": {nm: res.object_poses[nm][i].round(9).tolist() for nm in res.object_poses},
                 "fte_method": plan.method,
+                **(plan.demo_attrs(i) if plan.demo_attrs is not None else {}),
             }
             t, p, q, g = b.t[i], b.pos[i], b.quat_xyzw[i], b.gripper[i]
             jq = None if arm_q is None else arm_q[i]
@@ -186,7 +193,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     traj = {nm: v[near] for nm, v in traj.items()}
                     pert = camera_perturbations(renderer.rig, res.perturbations.seed, idx)
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
-                                                     jitter_seed=[res.perturbations.seed, idx, 0x1D])
+                                                     jitter_seed=[res.perturbations.seed, idx, 0x1D], joints=jr)
                     images = {k: frames[c] for k, c in zip(keys, cams)} if h5_images else {}
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}

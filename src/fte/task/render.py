@@ -44,13 +44,24 @@ def gripper_model(cfg: TaskConfig) -> GripperModel:
     return GripperModel.from_splat(cfg.resolve(g.source), open_m=g.open_m, closed_m=g.closed_m)
 
 
+#: Disc spacing of the rendered robot's surface Gaussians, m (about 46k discs for the Spot Arm).
+ROBOT_SPACING_M = 0.004
+
+
 def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None, *,
-                  incremental: bool = True) -> DemoRenderer:
+                  incremental: bool = True, robot=None) -> DemoRenderer:
     """The :class:`~fte.scene.render.demos.DemoRenderer` of a task (``renderer`` overrides ``render.renderer``).
 
     ``incremental=False`` renders every CPU frame in full (the reference the cached path equals).
+    ``robot`` (a :class:`fte.robot.Robot`): render the arm from each frame's joints, its own
+    gripper instead of ``render.gripper`` (the surface is sampled once, per link).
     """
     if not cfg.cameras:
         raise FteError(f"{cfg.name}: rendering needs at least one entry in 'cameras'")
+    body = None
+    if robot is not None:
+        from ..robot import RobotBody
+
+        body = RobotBody(robot, spacing_m=ROBOT_SPACING_M)
     return DemoRenderer(camera_rig(cfg), scene.objects, gripper_model(cfg), renderer or cfg.render.renderer,
-                        background=cfg.render.background, incremental=incremental)
+                        background=cfg.render.background, incremental=incremental, robot=body)

@@ -4,7 +4,9 @@
 gripper model, and the camera rig; :meth:`DemoRenderer.render_episode` renders every frame of one
 demo (at the dataset rate) for every camera, with each object at its pose of that frame (pushed,
 carried, released; see :mod:`fte.motion.attach`), the gripper opened as the demo says, and the
-demo's viewpoint perturbation applied to the scene cameras.
+demo's viewpoint perturbation applied to the scene cameras. With a robot body (an
+:class:`fte.robot.RobotBody`, passed in by the task layer) the arm is rendered in its frame's joint
+configuration, one keyed part per link, and its own gripper replaces the gripper model.
 """
 
 from __future__ import annotations
@@ -75,10 +77,13 @@ class DemoRenderer:
     gripper : GripperModel
     renderer : {"auto", "cpu", "gsplat"}
     background : (3,) RGB in 0..1
+    robot : fte.robot.RobotBody, optional
+        The arm, rendered from each frame's joints (``render_episode(..., joints=)``) instead of
+        ``gripper``: ``robot.poses(q, gripper) -> (L, 4, 4)`` and ``robot.gaussians(l, pose)``.
     """
 
     def __init__(self, rig: CameraRig, objects, gripper: GripperModel, renderer: str = "auto",
-                 background=(0.93, 0.93, 0.95), incremental: bool = True):
+                 background=(0.93, 0.93, 0.95), incremental: bool = True, robot=None):
         from . import get_renderer, render_cpu
 
         if not rig.cameras:
@@ -90,6 +95,8 @@ class DemoRenderer:
         self.static = GaussianScene.concat(static)
         self.movable = {o.name: o for o in obj.objects if o.movable}
         self.gripper = gripper
+        self.robot = robot
+        self._links: dict = {}
         self.background = np.asarray(background, dtype=np.float32)
         self.sh_degree = max(self.static.sh_degree, *(o.gaussians.sh_degree for o in self.movable.values()),
                              self.gripper.body.sh_degree)
@@ -110,14 +117,32 @@ class DemoRenderer:
     def camera_names(self) -> tuple[str, ...]:
         return self.rig.names
 
-    def frame_scene(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray]) -> GaussianScene:
-        """All Gaussians of one frame: static scene, objects at ``object_poses``, the gripper."""
+    def frame_scene(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray],
+                    joints: np.ndarray | None = None) -> GaussianScene:
+        """All Gaussians of one frame: static scene, objects at ``object_poses``, the gripper (or
+        the robot at ``joints``)."""
         parts = [self.static]
         for nm, o in self.movable.items():
             p = object_poses.get(nm, o.pose)
             parts.append(transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
-        parts.append(self.gripper.at(ee_pose, gripper))
+        if self.robot is not None and joints is not None:
+            parts += [p.scene for p in self._robot_parts(joints, gripper)]
+        else:
+            parts.append(self.gripper.at(ee_pose, gripper))
         return GaussianScene.concat(parts)
+
+    def _robot_parts(self, joints: np.ndarray, gripper: float) -> list:
+        # One part per link, keyed by its pose: a link that did not move keeps its Gaussians (and,
+        # in the incremental renderer, its tiles).
+        from .incremental import Part
+
+        out = []
+        for k, m in enumerate(self.robot.poses(joints, gripper)):
+            key = ("robot", k, m.tobytes())
+            if self._links.get(k, (None,))[0] != key:
+                self._links[k] = (key, self.robot.gaussians(k, m))
+            out.append(Part(*self._links[k]))
+        return out
 
     def viewmats(self, ee_pose: np.ndarray, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
         """World-to-camera matrices of every camera for an end-effector pose."""
@@ -138,8 +163,9 @@ class DemoRenderer:
             out.append(np.asarray(vm, dtype=np.float64))
         return out
 
-    def frame_parts(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray]) -> list:
-        """The moving parts of a frame (objects, then the gripper) as keyed
+    def frame_parts(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray],
+                    joints: np.ndarray | None = None) -> list:
+        """The moving parts of a frame (objects, then the gripper or the robot's links) as keyed
         :class:`~fte.scene.render.incremental.Part`; a part placed as in the last frame is reused."""
         from .incremental import Part
 
@@ -150,6 +176,8 @@ class DemoRenderer:
             if self._placed.get(nm, (None,))[0] != key:
                 self._placed[nm] = (key, transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
             parts.append(Part(*self._placed[nm]))
+        if self.robot is not None and joints is not None:
+            return parts + self._robot_parts(joints, gripper)
         m = np.asarray(ee_pose, dtype=np.float64)
         g = float(gripper)
         if self._grip_local[0] != g:  # the fingers at this opening
@@ -159,15 +187,16 @@ class DemoRenderer:
         parts.append(Part(("gripper", m.tobytes(), g), grip))
         return parts
 
-    def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
-        """One frame from every camera: list of (H, W, 3) uint8."""
+    def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None,
+                     joints=None) -> list[np.ndarray]:
+        """One frame from every camera: list of (H, W, 3) uint8 (``joints``: the robot's, with a robot)."""
         vms = self.viewmats(ee_pose, perturbation, jitter_rng)
         if self._inc is not None:
-            parts = self.frame_parts(ee_pose, gripper, object_poses)
+            parts = self.frame_parts(ee_pose, gripper, object_poses, joints)
             return [self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
                                      reuse=not (wr or jit is not None)).rgb_uint8
                     for i, (cam, vm, wr, jit) in enumerate(zip(self.rig.cameras, vms, self.rig.wrist, self.rig.jitter))]
-        sc = self.frame_scene(ee_pose, gripper, object_poses)
+        sc = self.frame_scene(ee_pose, gripper, object_poses, joints)
         imgs = []
         for cam, vm in zip(self.rig.cameras, vms):
             r = self.render_fn(sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, vm, cam.K, cam.width,
@@ -177,7 +206,8 @@ class DemoRenderer:
         return imgs
 
     def render_episode(self, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: np.ndarray,
-                       object_poses: dict[str, np.ndarray], perturbation=None, jitter_seed=None) -> dict[str, np.ndarray]:
+                       object_poses: dict[str, np.ndarray], perturbation=None, jitter_seed=None,
+                       joints: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """All frames of one demo.
 
         Parameters
@@ -190,12 +220,18 @@ class DemoRenderer:
             This demo's viewpoint change (:func:`camera_perturbations`).
         jitter_seed : int sequence, optional
             Seed of the per-frame jitter stream (cameras with ``jitter``).
+        joints : (T, n) array, optional
+            The robot's arm joints at those frames (needed with a robot; further columns, the
+            gripper joints, are ignored: the gripper follows ``gripper``).
 
         Returns
         -------
         dict camera name -> (T, H, W, 3) uint8
         """
         t_n = len(pos)
+        if self.robot is not None and (joints is None or len(joints) != t_n):
+            raise FteError(f"rendering the robot needs its joints at every frame ({t_n}), got "
+                           f"{None if joints is None else np.shape(joints)}")
         ee = np.tile(np.eye(4), (t_n, 1, 1))
         ee[:, :3, :3] = Rotation.from_quat(quat_xyzw).as_matrix()
         ee[:, :3, 3] = pos
@@ -203,7 +239,7 @@ class DemoRenderer:
         rng = None if jitter_seed is None else np.random.default_rng(jitter_seed)
         for k in range(t_n):
             imgs = self.render_frame(ee[k], float(gripper[k]), {nm: p[k] for nm, p in object_poses.items()},
-                                     perturbation, rng)
+                                     perturbation, rng, None if joints is None else joints[k])
             for c, im in zip(self.rig.cameras, imgs):
                 out[c.name][k] = im
         return out
