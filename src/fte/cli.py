@@ -21,6 +21,7 @@ _EPILOG = """examples:
   fte bench --example write-a --out out/bench-write-a      # FTE vs the planner and trajopt baselines
   fte segment my_task/expert.h5 --plot segments.png
   fte align scan.ply --target table_points.npy --scale --out scan.align.json
+  fte align scan.ply --robot my_task/task.yaml --q 0 -1.2 1.9 0 0.9 1.57 --scale   # ICP to the arm's surface
 """
 
 
@@ -67,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--planner-obstacles", action="store_true", help="the planner plans against the density field")
     s.add_argument("--compare-oa", action="store_true",
                    help="also run with avoidance switched the other way and report both in metrics.json")
+    s.add_argument("--keep-infeasible", action="store_true",
+                   help="with a robot: write demos it cannot run, flagged (fte_feasible false), instead of redrawing them")
     s.add_argument("--quiet", action="store_true", help="no progress output")
 
     bn = sub.add_parser("bench", help="run FTE and the baselines on the same samples and compare them")
@@ -93,8 +96,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     al = sub.add_parser("align", help="align a 3DGS scene to the robot frame (ICP, optionally with scale)")
     al.add_argument("scene", type=Path, metavar="SCENE", help="the splat (.ply, .splat, .spz)")
-    al.add_argument("--target", required=True, type=Path, metavar="POINTS",
+    tg = al.add_mutually_exclusive_group(required=True)
+    tg.add_argument("--target", type=Path, metavar="POINTS",
                     help="points in the robot frame (.ply, .npy, .xyz/.txt/.csv), e.g. sampled on the table and base")
+    tg.add_argument("--robot", type=Path, metavar="TASK.yaml",
+                    help="the task's robot (its robot: section) at its base pose: ICP to its surface in --q")
+    tg.add_argument("--urdf", type=Path, metavar="URDF",
+                    help="a URDF at the origin (every movable joint an arm joint): ICP to its surface in --q")
+    al.add_argument("--q", type=float, nargs="+", metavar="Q",
+                    help="arm joint values (rad) of the robot's configuration in the scan (default: its rest pose)")
     al.add_argument("--init", type=Path, metavar="T.json", help="initial scene-to-robot transform")
     al.add_argument("--scale", action="store_true", help="also estimate a scale (captures are not metric)")
     al.add_argument("--out", type=Path, metavar="T.json", help="where to write the transform (default: SCENE.align.json)")
@@ -136,7 +146,8 @@ def _cmd_synth(a) -> int:
     request = SynthRequest(num_demos=a.num_demos, seed=a.seed, batch_size=a.batch_size,
                            include_expert=a.include_expert, quiet=a.quiet, plots=not a.no_plots, avoid=a.avoid,
                            compare_oa=a.compare_oa, render=a.render, formats=tuple(a.formats),
-                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles)
+                           renderer=a.renderer, method=a.method, planner_obstacles=a.planner_obstacles,
+                           keep_infeasible=a.keep_infeasible)
     task = a.task
     if a.example:
         task = write_example(a.example, a.out / "example", scene_assets=False)
@@ -184,9 +195,16 @@ def _cmd_align(a) -> int:
 
     scene = read_scene(a.scene)
     init = load_transform(a.init) if a.init else None
+    target = a.target
+    if a.robot is not None or a.urdf is not None:
+        from .task.robot import robot_target
+
+        target = robot_target(task=a.robot, urdf=a.urdf, q=a.q)
+    elif a.q is not None:
+        raise FteError("fte align: --q needs --robot or --urdf")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = align_scene(scene, a.target, opacity_min=a.opacity_min, init=init, with_scale=a.scale,
+        res = align_scene(scene, target, opacity_min=a.opacity_min, init=init, with_scale=a.scale,
                           max_correspondence_m=a.max_correspondence_m)
     out = a.out or a.scene.with_name(a.scene.name + ".align.json")
     save_transform(out, res)

@@ -15,7 +15,7 @@ from . import metrics as M
 from .options import OptionsModel, Vec3
 from .rotations import geodesic_angle
 
-__all__ = ["WritingOptions", "demo_metrics", "metrics_report", "writing_inputs", "METRIC_UNITS"]
+__all__ = ["WritingOptions", "demo_metrics", "joint_metrics", "metrics_report", "writing_inputs", "METRIC_UNITS"]
 
 
 class WritingOptions(OptionsModel):
@@ -52,6 +52,8 @@ METRIC_UNITS = {
     "goal_err_pos_m": "m",
     "goal_err_ori_rad": "rad",
     "writing_error": "fraction of ink pixels",
+    "dtw_joints_rad": "rad",
+    "max_joint_speed_rad_s": "rad/s",
 }
 
 
@@ -154,6 +156,36 @@ def demo_metrics(
                                                      resolution=writing.resolution, stroke_px=writing.stroke_px,
                                                      normalization=writing.normalization)
     return out
+
+
+def joint_metrics(expert_joints: np.ndarray, demos_joints: Sequence[np.ndarray], demos_t: Sequence[np.ndarray], *,
+                  expert_names: Sequence[str] = (), demos_names: Sequence[str] = (), n_samples: int = 200,
+                  band: float | None = None) -> dict[str, np.ndarray] | None:
+    """Joint-space metrics of demos that carry joints, against an expert that does.
+
+    Columns are matched by name when both sides name their joints (the expert's columns that the
+    demos have, in the expert's order), else by position (equal widths).
+
+    Returns
+    -------
+    dict: ``dtw_joints_rad`` (N,) (DTW over all matched joints, Euclidean ground cost) and
+    ``max_joint_speed_rad_s`` (N,) (largest |dq/dt| over joints and samples); None when the
+    columns cannot be matched.
+    """
+    e = np.asarray(expert_joints, dtype=np.float64)
+    ds = [np.asarray(d, dtype=np.float64) for d in demos_joints]
+    if expert_names and demos_names:
+        common = [nm for nm in expert_names if nm in demos_names]
+        if not common:
+            return None
+        e = e[:, [list(expert_names).index(nm) for nm in common]]
+        ds = [d[:, [list(demos_names).index(nm) for nm in common]] for d in ds]
+    elif any(d.shape[1] != e.shape[1] for d in ds):
+        return None
+    dtw = M.dtw_joints_batch(e, ds, n_samples=n_samples, band=band)
+    speed = np.array([np.abs(np.diff(d, axis=0) / np.diff(np.asarray(t, dtype=np.float64))[:, None]).max()
+                      if len(d) > 1 else 0.0 for d, t in zip(ds, demos_t)])
+    return {"dtw_joints_rad": dtw, "max_joint_speed_rad_s": speed}
 
 
 def metrics_report(per_demo: dict[str, np.ndarray], keys: Sequence[str] | None = None, **extra) -> dict:

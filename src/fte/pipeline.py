@@ -459,6 +459,12 @@ def run_eval(
         per = demo_metrics(expert.pos, expert.quat_xyzw, [d.pos for d in demos], [d.quat_xyzw for d in demos],
                            writing=writing, expert_plane_pose=e0, demo_plane_poses=dposes,
                            n_samples=n_samples, band=band, **kw)
+        if expert.joints is not None and all(d.joints is not None for d in demos):  # joint space
+            from .evaluate import joint_metrics
+
+            per.update(joint_metrics(expert.joints, [d.joints for d in demos], [d.t for d in demos],
+                                     expert_names=expert.joint_names, demos_names=demos[0].joint_names,
+                                     n_samples=n_samples, band=band) or {})
     report = metrics_report(per, keys=keys, demos=str(demos_path), expert=str(expert_path), n_samples=n_samples,
                             band=band)
     if out is not None:

@@ -7,7 +7,7 @@ Modules
 :mod:`fte.metrics.dtw`
     Time normalisation (resampling on normalised time) and dynamic time warping of positions
     and orientations: :func:`dtw_position`, :func:`dtw_orientation`, their ``_batch`` forms,
-    :func:`dtw_path`.
+    :func:`dtw_path`; joint paths: :func:`dtw_joints_batch`.
 :mod:`fte.metrics.writing`
     Writing-plane basis, pen contact, stroke rasterising and the writing error.
 :mod:`fte.metrics.collision`
@@ -24,6 +24,7 @@ from __future__ import annotations
 from .collision import collision_rate
 from .dtw import (
     dtw_orientation,
+    dtw_joints_batch,
     dtw_orientation_batch,
     dtw_path,
     dtw_position,
@@ -47,6 +48,7 @@ __all__ = [
     "dtw_orientation",
     "dtw_position_batch",
     "dtw_orientation_batch",
+    "dtw_joints_batch",
     "dtw_path",
     "writing_plane_basis",
     "pen_down_from_plane",

@@ -61,6 +61,7 @@ __all__ = [
     "dtw_orientation",
     "dtw_position_batch",
     "dtw_orientation_batch",
+    "dtw_joints_batch",
     "dtw_path",
 ]
 
@@ -553,6 +554,44 @@ def dtw_position_batch(
     (N,) array, m
     """
     return _dtw_batch(expert, demos, _EUCLIDEAN, n_samples, band, t_expert, t_demos, "dtw_position_batch")
+
+
+def dtw_joints_batch(
+    expert: ArrayLike,
+    demos: np.ndarray | Sequence[ArrayLike],
+    *,
+    n_samples: int | None = 200,
+    band: float | None = None,
+    t_expert: ArrayLike | None = None,
+    t_demos: np.ndarray | Sequence[ArrayLike] | None = None,
+) -> np.ndarray:
+    """DTW in joint space: as :func:`dtw_position_batch`, the ground cost the Euclidean distance
+    between joint vectors.
+
+    Parameters
+    ----------
+    expert : (T, J) array, rad (m for prismatic joints)
+    demos : (N, T', J) array or list of N (T_k, J) arrays
+    n_samples, band, t_expert, t_demos
+        As in :func:`dtw_position_batch` (resampling by linear interpolation per joint).
+
+    Returns
+    -------
+    (N,) array, rad
+    """
+    where = "dtw_joints_batch"
+    n = _check_n(n_samples, where)
+    frac = _band_frac(band, where)
+    e = np.asarray(expert, dtype=np.float64)
+    dim = e.shape[1] if e.ndim == 2 else -1
+    e = _seq(e, dim, where, "expert")
+    te = _times(t_expert, len(e), where, "t_expert")
+    if n is not None:
+        s = _norm_time(len(e), te)
+        grid = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+        e = np.repeat(e, n, axis=0) if len(e) == 1 else np.stack([np.interp(grid, s, e[:, d]) for d in range(dim)], 1)
+    flat, offsets = _prepare_batch(demos, t_demos, dim, n, where, "demos", False)
+    return _dtw_batch_kernel(np.ascontiguousarray(e), flat, offsets, _EUCLIDEAN, frac)
 
 
 def dtw_orientation_batch(

@@ -30,7 +30,7 @@ from ..errors import FteError, input_error
 
 __all__ = [
     "PoseOptions", "RobotOptions", "Chain", "Robot", "load_robot", "spot_arm_options", "spot_arm_urdf",
-    "panda_options", "panda_urdf", "PRESETS", "robot_preset", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
+    "panda_options", "panda_urdf", "PRESETS", "robot_preset", "urdf_options", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
 ]
 
 JOINT_FIXED, JOINT_REVOLUTE, JOINT_PRISMATIC = 0, 1, 2
@@ -558,3 +558,33 @@ def load_robot(options: RobotOptions, base_dir: str | os.PathLike | None = None)
         tol_rot_rad=float(np.deg2rad(options.ik_tol_rot_deg)),
     )
     return robot
+
+
+def urdf_options(urdf: str | os.PathLike, **overrides) -> RobotOptions:
+    """:class:`RobotOptions` for a bare URDF: the tool is its last frame, the arm joints are the
+    movable joints that move it (root to tip); other joints stay at zero (clipped to their limits).
+
+    Raises
+    ------
+    FteError
+        A missing or unparsable URDF, or one without a movable joint.
+    """
+    path = Path(urdf)
+    if not path.is_file():
+        raise input_error(path, None, "URDF file not found")
+    _check_urdf_xml(path, ())
+    pin = _import_pinocchio()
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except Exception as e:
+        raise input_error(path, None, f"pinocchio could not build a model from it: {e}") from None
+    fr = model.frames[len(model.frames) - 1]
+    chain, j = [], int(fr.parentJoint)
+    while j > 0:
+        chain.append(model.names[j])
+        j = int(model.parents[j])
+    if not chain:
+        raise input_error(path, None, "no movable joint moves its last frame")
+    kw = dict(urdf=str(path), arm_joints=tuple(reversed(chain)), tool_frame=fr.name)
+    kw.update(overrides)
+    return RobotOptions(**kw)
