@@ -25,9 +25,10 @@ import numpy as np
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _common import median_time, print_row  # noqa: E402
-from fte.motion.synthesize import synthesize  # noqa: E402
+from fte.methods import synthesize  # noqa: E402
 
 from fte.config import config_from_dict  # noqa: E402
+from fte.task import plan_task  # noqa: E402
 from fte.examples import get_example  # noqa: E402
 from fte.metrics import resample_positions, resample_quats  # noqa: E402
 from fte.motion.segment import segment  # noqa: E402
@@ -41,7 +42,7 @@ def synth(name: str, demos: int):
     cfg = config_from_dict(ex.config())
     d = ex.expert()
     m = fit(d, segment(d))
-    return d, synthesize(m, cfg, demos, 0, avoid=False).batch
+    return d, synthesize(m, plan_task(cfg), demos, 0, avoid=False).batch
 
 
 def at_rate(batch, rate_hz: float):

@@ -281,3 +281,56 @@ def test_align_to_the_robot_through_the_cli(tmp_path):
         from fte.task.robot import robot_target
 
         robot_target(task=p, q=[0.0, 1.0])
+
+
+# ----------------------------------------------------------------------------------------------
+# the arm in the images
+
+
+def test_robot_body_links_are_the_posed_surface():
+    from fte.robot import RobotBody, load_robot, posed_robot_gaussians, robot_surface, spot_arm_options
+
+    r = load_robot(spot_arm_options())
+    body = RobotBody(r, robot_surface(r, spacing_m=0.01))
+    q, g = np.array([0.4, -0.9, 1.5, 0.3, -0.6, 0.8]), 0.3
+    ref = posed_robot_gaussians(r, q, g, surface=body.surface)
+    P = body.poses(q, g)
+    for fast in (True, False):
+        parts = [(body.gaussians if fast else body.gaussians_reference)(k, P[k]) for k in range(body.n_links)]
+        for f in ("means", "scales", "opacities", "sh"):
+            np.testing.assert_allclose(np.concatenate([getattr(p, f) for p in parts]), getattr(ref, f)[body.order],
+                                       atol=2e-6)
+        qa = np.concatenate([p.quats_wxyz for p in parts]).astype(np.float64)
+        qb = ref.quats_wxyz[body.order].astype(np.float64)
+        np.testing.assert_allclose(np.abs((qa * qb).sum(1)), 1.0, atol=1e-5)  # same rotation (sign free)
+
+
+def test_renderer_draws_the_arm_from_the_joints_incrementally_as_in_full(tmp_path):
+    from fte.pipeline import prepare
+    from fte.robot import solve_ik
+    from fte.task import build_task_scene
+    from fte.task.render import demo_renderer
+    from fte.task.robot import task_robot
+
+    p = _task(tmp_path)
+    cfg = yaml.safe_load(p.read_text())
+    for cam in cfg["cameras"]:
+        cam["width"], cam["height"] = 64, 48
+    p.write_text(yaml.safe_dump(cfg))
+    cfg = load_config(p)
+    demo, _ = prepare(cfg)
+    scene = build_task_scene(cfg)
+    robot = task_robot(cfg)
+    k = np.linspace(0, demo.n - 1, 4).astype(int)
+    pos, quat, grip = demo.pos[k], demo.quat_xyzw[k], demo.gripper[k]
+    q = solve_ik(robot, pos, quat, None, grip).q[0]
+    inc = demo_renderer(cfg, scene, "cpu", robot=robot).render_episode(pos, quat, grip, {}, joints=q)
+    full = demo_renderer(cfg, scene, "cpu", robot=robot, incremental=False).render_episode(pos, quat, grip, {},
+                                                                                          joints=q)
+    bare = demo_renderer(cfg, scene, "cpu").render_episode(pos, quat, grip, {})
+    for c in inc:
+        np.testing.assert_array_equal(inc[c], full[c])
+    front = cfg.cameras[0].name
+    assert np.abs(inc[front].astype(int) - bare[front]).sum(-1).astype(bool).mean() > 0.02  # the arm shows
+    with pytest.raises(FteError, match="needs its joints"):
+        demo_renderer(cfg, scene, "cpu", robot=robot).render_episode(pos, quat, grip, {})

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..gaussians import GaussianScene
+from scipy.spatial.transform import Rotation
+
+from ..gaussians import SH_C0, GaussianScene
 from .kinematics import link_poses
 from .model import Robot
-from .surface import RobotSurface, place_surface, robot_surface
+from .surface import LIGHT, RobotSurface, place_surface, robot_surface
 
 __all__ = ["RobotBody"]
 
@@ -49,6 +51,10 @@ class RobotBody:
         self._idx = [np.flatnonzero(self.surface.joint == j) for j in self.joints]
         self.order = np.concatenate(self._idx) if self._idx else np.zeros(0, np.int64)
         self.n_arm = robot.n
+        # Per frame only three small matrix products per link (placement is on the render path).
+        s = self.surface
+        self._local = [(s.means[i], s.normals[i], s.quats_wxyz[i], s.rgb[i],
+                        s.scales[i].astype(np.float32), s.opacities[i].astype(np.float32)) for i in self._idx]
 
     @property
     def n_links(self) -> int:
@@ -61,6 +67,22 @@ class RobotBody:
 
     def gaussians(self, link: int, pose: np.ndarray) -> GaussianScene:
         """Frame ``link``'s Gaussians (index into :attr:`joints`) placed at ``pose`` (4, 4), shaded."""
+        M = np.asarray(pose, dtype=np.float64)
+        means, normals, quats, rgb, scales, opac = self._local[link]
+        R = M[:3, :3]
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        # q_link * q_local as a linear map of q_local (wxyz)
+        L = np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+        if self.shading > 0:
+            rgb = rgb * (1.0 - self.shading * (0.5 - 0.5 * (normals @ (R.T @ LIGHT))))[:, None]
+        return GaussianScene(
+            means=(means @ R.T + M[:3, 3]).astype(np.float32), quats_wxyz=(quats @ L.T).astype(np.float32),
+            scales=scales, opacities=opac,
+            sh=((np.clip(rgb, 0, 1) - 0.5) / SH_C0).astype(np.float32)[:, None, :],
+            labels=np.zeros(len(means), np.int32), label_names=("robot",))
+
+    def gaussians_reference(self, link: int, pose: np.ndarray) -> GaussianScene:
+        """:meth:`gaussians` through :func:`~fte.robot.surface.place_surface` (the slow, general path)."""
         idx = self._idx[link]
         M = np.asarray(pose, dtype=np.float64).reshape(1, 4, 4)
         return place_surface(self.surface, idx, M, np.zeros(len(idx), np.int64), self.shading)
