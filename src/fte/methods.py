@@ -102,6 +102,8 @@ def synthesize_method(
     progress=None,
     planner_obstacles: bool = False,
     start_index: int = 0,
+    index=None,
+    attempt=0,
 ) -> SynthResult:
     """Synthesize ``num_demos`` demos with ``method`` (one of :data:`METHODS`).
 
@@ -121,6 +123,11 @@ def synthesize_method(
     start_index : int
         Index of the first demo: demos ``start_index .. start_index + num_demos - 1`` of the run
         (a shard of it; demo ``i`` is the same whatever range it is synthesized in).
+    index : (n,) int array, optional
+        Synthesize these demo indices (instead of the range from ``start_index``).
+    attempt : int or (n,) int array
+        Redraw number per demo (see :func:`~fte.motion.perturb.sample_perturbations`; 0: the
+        first draw).
     """
     if method not in METHODS:
         raise FteError(f"method: unknown {method!r}; expected one of {', '.join(METHODS)}")
@@ -128,9 +135,12 @@ def synthesize_method(
         raise FteError(f"{plan.name}: method {method!r}{' with obstacles' if planner_obstacles else ''} needs a scene "
                        "(the task has no 'scene' section)")
     n = plan.num_demos if num_demos is None else int(num_demos)
+    if index is not None:
+        n = len(index)
     seed = plan.seed if seed is None else int(seed)
     bs = plan.batch_size if batch_size is None else int(batch_size)
-    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed, start_index=int(start_index))
+    pb = sample_perturbations(plan.perturb, model.n_segments, n, seed, start_index=int(start_index), index=index,
+                              attempt=attempt)
     goals = goals_from_perturbations(model, plan.perturb, pb)
     poses = object_poses(plan.perturb, pb)
     ctx = None

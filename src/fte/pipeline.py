@@ -30,8 +30,9 @@ from .runs.folder import SHARDS_DIR, OutputFolder, Staging, is_no_space, no_spac
 from .task.outputs import FORMATS, OutputPlan, write_outputs
 from .task.plan import plan_task
 
-__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "scene_collisions", "SynthRequest", "SynthOutputs", "resolve_method",
-           "RunSpec", "synth_range", "synth_shard", "finish_run", "DEFAULT_SHARD_SIZE"]
+__all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "scene_collisions", "SynthRequest", "SynthOutputs",
+           "resolve_method", "RunSpec", "synth_range", "synth_shard", "finish_run", "DEFAULT_SHARD_SIZE",
+           "robot_stage", "RobotStage"]
 
 #: Demos per shard of a sharded run when ``shard_size`` is not given.
 DEFAULT_SHARD_SIZE = 8
@@ -79,6 +80,8 @@ class SynthRequest:
     ray_address : run the shards on the Ray cluster at this address (the output folder must be
         reachable from every node)
     overwrite : accept an output folder holding files fte did not write (they are replaced)
+    keep_infeasible : with a ``robot``, write demos the robot cannot run flagged (``fte_feasible``
+        false, ``fte_infeasible_reasons``) instead of redrawing them
     """
 
     num_demos: int | None = None
@@ -99,6 +102,7 @@ class SynthRequest:
     resume: bool = False
     ray_address: str | None = None
     overwrite: bool = False
+    keep_infeasible: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "formats", tuple(self.formats or ()))
@@ -208,7 +212,8 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
     out = Path(out_dir)
     spec = RunSpec(cfg=cfg.model_copy(update={"base_dir": Path(cfg.base_dir).resolve()}), method=method,
                    oa_on=oa_on, n=n, seed=seed, batch_size=rq.batch_size, planner_obstacles=rq.planner_obstacles,
-                   render=do_render, formats=fmts, keep_expert=keep_expert, renderer=rq.renderer)
+                   render=do_render, formats=fmts, keep_expert=keep_expert, renderer=rq.renderer,
+                   keep_infeasible=rq.keep_infeasible)
     sharded = bool(rq.shard_size or rq.workers or rq.ray_address or rq.resume)
     t_start = time.perf_counter()
     from .jitcache import kernels_cached
@@ -255,6 +260,7 @@ class RunSpec:
     formats: tuple[str, ...]
     keep_expert: bool
     renderer: str | None
+    keep_infeasible: bool = False
 
 
 _CONTEXT: list = [None, None]  # (key, (demo, model, plan, scene)) of the last run in this process
@@ -305,14 +311,20 @@ def synth_range(spec: RunSpec, ctx, start: int, stop: int, out_dir: Path, *, sta
     demo, model, plan, scene = ctx
     res = _synthesize(spec, ctx, spec.method, start, stop, f"synthesizing ({spec.method})", rep)
     rep.info(f"synthesized {stop - start} demos with {spec.method} in {res.wall_time_s:.3f} s")
+    # The robot (when the task has one): IK, feasibility, arm collisions, redraws; before writing.
+    res, joints = robot_stage(cfg, demo, model, plan, res, method=spec.method, seed=spec.seed, scene=scene,
+                              request=SynthRequest(batch_size=spec.batch_size, planner_obstacles=spec.planner_obstacles,
+                                                   keep_infeasible=spec.keep_infeasible), reporter=rep)
     # demos.h5 in the teleop schema (and images, datasets), streamed demo by demo.
     oplan = OutputPlan(out_dir=Path(out_dir), formats=spec.formats, render=spec.render,
                        include_expert=spec.keep_expert and start == 0, method=spec.method, renderer=spec.renderer,
-                       total_demos=spec.n, defer=defer)
+                       total_demos=spec.n, defer=defer, **({} if joints is None else joints.output_fields))
     fmts = spec.formats
     with rep.stage("writing demos.h5" + (" with rendered images" if spec.render else "")
                    + (f" and {', '.join(fmts)}" if fmts else "")):
         written = write_outputs(cfg, demo, model, res, oplan, scene=scene, reporter=rep, staged=staged, sink=sink)
+    if joints is not None:
+        written["robot"] = joints.stage.report
     return res, written
 
 
@@ -333,6 +345,8 @@ def synth_shard(spec: RunSpec, start: int, stop: int, folder: Path) -> None:
         raise
     save_result(folder / "result.npz", res)
     save_contact(folder / "contact.npz", written["contact"])
+    if written.get("robot") is not None:
+        (folder / "robot.json").write_text(json.dumps(written["robot"]))
 
 
 def _run_sharded(spec: RunSpec, ctx, folder, staging, rq: SynthRequest, rep: Reporter):
@@ -377,13 +391,17 @@ def _run_sharded(spec: RunSpec, ctx, folder, staging, rq: SynthRequest, rep: Rep
             contact[c].extend(rows)
     written.update(rate_hz=float(cfg.render.rate_hz) if (spec.render or spec.formats) else None, cameras=cams,
                    contact=contact)
+    robot = [json.loads((f / "robot.json").read_text()) for f in folders if (f / "robot.json").is_file()]
+    if robot:  # the robot stage ran per shard: its reports, in demo order
+        written["robot"] = {"per_shard": robot}
     return res, written
 
 
 def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq: SynthRequest, rep: Reporter,
                t_start: float) -> SynthOutputs:
     """The end of a run: metrics, plots, metrics.json; then every output is published together."""
-    cfg, n, seed, method, oa_on, keep_expert = spec.cfg, spec.n, spec.seed, spec.method, spec.oa_on, spec.keep_expert
+    cfg, seed, method, oa_on, keep_expert = spec.cfg, spec.seed, spec.method, spec.oa_on, spec.keep_expert
+    n = res.batch.n  # fewer than spec.n when the robot stage left out demos it could not redraw
     demo, model, plan, scene = ctx
     out = staging.folder.path
     other = None
@@ -404,6 +422,8 @@ def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq:
         extra["obstacle_avoidance"] = oa_on
         extra["collision_rate"] = float(np.mean(per["collided"]))
         extra["rho_th"] = cfg.avoid.rho_th
+    if written.get("robot") is not None:
+        extra["robot"] = written["robot"]
     extra["outputs"] = {"demos_h5": str(h5), "rate_hz": written["rate_hz"], "cameras": list(written["cameras"]),
                         **{k: str(written[k]) for k in ("dp_zarr", "lerobot") if k in written}}
     if other is not None:
@@ -438,6 +458,52 @@ def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq:
     return SynthOutputs(out, h5, mj, tuple(figs), report["summary"])
 
 
+@dataclass(frozen=True, eq=False)
+class RobotStage:
+    """What :func:`robot_stage` hands to the writers: the stage's result and the loaded robot."""
+
+    stage: object  # fte.joint_space.JointSpaceResult
+    robot: object  # fte.robot.Robot
+    render: bool
+
+    @property
+    def output_fields(self) -> dict:
+        """The :class:`~fte.task.outputs.OutputPlan` fields the robot sets."""
+        return {"joint_names": self.stage.joint_names, "demo_attrs": self.stage.demo_attrs,
+                "robot": self.robot if self.render else None}
+
+
+def robot_stage(cfg: TaskConfig, demo: Demo, model: SkillModel, plan, res: SynthResult, *, method: str, seed: int,
+                scene=None, request: SynthRequest | None = None, reporter=None) -> tuple[SynthResult, RobotStage | None]:
+    """The robot stage of a synth run (between synthesis and writing): nothing without ``robot``.
+
+    Loads the task's robot, solves IK along every demo, checks feasibility and arm collisions and
+    redraws what the robot cannot run (:func:`fte.joint_space.joint_space`). Every error (a bad
+    URDF, a missing mesh, an unknown frame or joint, a base pose out of reach, ``arm_q`` of the
+    wrong width) is raised here, before anything is written.
+    """
+    if cfg.robot is None:
+        return res, None
+    from .joint_space import joint_space
+    from .task.robot import render_robot, task_robot
+
+    rq = request or SynthRequest()
+    rep = reporter or Reporter(True)
+    with rep.stage("the robot: IK, feasibility, arm collisions"):
+        robot = task_robot(cfg)
+        js = joint_space(robot, model, plan, res, demo, method=method, seed=seed, scene=scene,
+                         keep_infeasible=rq.keep_infeasible, batch_size=rq.batch_size,
+                         planner_obstacles=rq.planner_obstacles, reporter=rep)
+    r = js.report
+    a, b = r["before_rejection"], r["after_rejection"]
+    msg = (f"robot: IK solved {a['ik_success_samples']:.2%} of samples; {a['rejected_share']:.1%} of demos rejected "
+           f"at first draw, {r['redraws']['total']} redraws, {r['dropped']['count']} left out")
+    if "arm_collision_rate" in a:
+        msg += f"; arm collisions {a['arm_collision_rate']:.1%} before, {b['arm_collision_rate']:.1%} after"
+    rep.info(msg)
+    return js.result, RobotStage(js, robot, render_robot(cfg))
+
+
 def _compare_oa(oa_on: bool, this: tuple, other: tuple) -> dict:
     # The same demos with avoidance on and off: metrics of both runs and the DTW ratio.
     runs = {True: this, False: other} if oa_on else {True: other, False: this}
@@ -464,6 +530,12 @@ def batch_metrics(cfg: TaskConfig, demo: Demo, res: SynthResult) -> dict:
     if "collided" in b.extras:
         per["collided"] = b.extras["collided"].astype(bool)
         per["min_clearance"] = b.extras["clearance"]
+    if "robot_feasible" in b.extras:  # the robot stage (fte.joint_space)
+        per["robot_feasible"] = b.extras["robot_feasible"].astype(bool)
+        per["max_joint_speed_ratio"] = b.extras["joint_speed_ratio"]
+        if "arm_collided" in b.extras:
+            per["arm_collided"] = b.extras["arm_collided"].astype(bool)
+            per["arm_min_clearance"] = b.extras["arm_clearance"]
     return per
 
 
@@ -624,6 +696,12 @@ def run_eval(
     if cfg is not None and cfg.scene is not None:
         per.update(_eval_collisions(cfg, expert, demos, attrs, rep))
         extra = {"collision_rate": float(np.mean(per["collided"])), "rho_th": cfg.avoid.rho_th}
+    if expert.joints is not None and all(d.joints is not None for d in demos):  # joint space
+        from .evaluate import joint_metrics
+
+        per.update(joint_metrics(expert.joints, [d.joints for d in demos], [d.t for d in demos],
+                                 expert_names=expert.joint_names, demos_names=demos[0].joint_names,
+                                 n_samples=n_samples, band=band) or {})
     report = metrics_report(per, keys=keys, demos=str(demos_path), expert=str(expert_path), n_samples=n_samples,
                             band=band, **extra)
     if out is not None:

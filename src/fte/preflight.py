@@ -20,7 +20,7 @@ from .demo import Demo
 from .errors import FteError
 
 __all__ = ["WORKSPACE_LIMIT_M", "BYTES_PER_SAMPLE", "check_out_dir", "check_workspace", "estimate_synth_bytes",
-           "check_memory", "check_scene_file", "check_synth"]
+           "check_memory", "check_scene_file", "check_robot", "check_synth"]
 
 #: Largest |coordinate| (m) of an expert position. demos.h5, the zarr and LeRobot store poses as
 #: float32 (the teleop schema and what the trainers read), whose spacing at 100 m is 7.6 um: within
@@ -140,4 +140,19 @@ def check_synth(cfg: TaskConfig, num_demos: int, out_dir: str | os.PathLike | No
     check_workspace(expert)
     check_memory(num_demos, expert.n, source=f"num_demos ({cfg.name})")
     check_scene_file(cfg)
+    check_robot(cfg, expert)
     return expert
+
+
+def check_robot(cfg: TaskConfig, expert: Demo) -> None:
+    """With a ``robot``: the URDF, its meshes, frames and joints load, and the arm can follow the
+    expert's own path from its start configuration (else the base pose is wrong), and an expert
+    ``arm_q`` has the arm's width. Raises :class:`FteError` naming the file and the item."""
+    if cfg.robot is None:
+        return
+    from .joint_space import check_expert, start_configuration
+    from .task.robot import task_robot
+
+    robot = task_robot(cfg)
+    q0, _ = start_configuration(robot, expert)
+    check_expert(robot, expert, q0)

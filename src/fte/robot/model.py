@@ -30,7 +30,7 @@ from ..errors import FteError, input_error
 
 __all__ = [
     "PoseOptions", "RobotOptions", "Chain", "Robot", "load_robot", "spot_arm_options", "spot_arm_urdf",
-    "panda_options", "panda_urdf", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
+    "panda_options", "panda_urdf", "PRESETS", "robot_preset", "urdf_options", "JOINT_FIXED", "JOINT_REVOLUTE", "JOINT_PRISMATIC",
 ]
 
 JOINT_FIXED, JOINT_REVOLUTE, JOINT_PRISMATIC = 0, 1, 2
@@ -100,6 +100,15 @@ class RobotOptions:
     velocity_limits, acceleration_limits : tuple of float, optional
         Per arm joint, rad/s and rad/s^2 (m/s, m/s^2 for prismatic); default: the URDF's velocity
         limits, and no acceleration check (URDFs carry none).
+    reject_infeasible : bool
+        Synthesis with the robot (:mod:`fte.joint_space`): redraw a demo whose joint path is
+        infeasible (IK failure, joint limit, speed, acceleration); False keeps it, flagged.
+    max_redraws : int
+        Redraws per demo at most; a demo still infeasible after them is left out.
+    reject_arm_collisions : bool
+        Also redraw a demo whose arm (not only the end effector) meets an obstacle.
+    collision_points : int
+        Points sampled on the collision meshes for the arm collision check.
     """
 
     urdf: Annotated[str, Field(min_length=1)]
@@ -117,6 +126,10 @@ class RobotOptions:
     ik_restarts: Annotated[int, Field(ge=0, le=64)] = 8
     velocity_limits: Optional[tuple[Annotated[float, Field(gt=0)], ...]] = None
     acceleration_limits: Optional[tuple[Annotated[float, Field(gt=0)], ...]] = None
+    reject_infeasible: bool = True
+    max_redraws: Annotated[int, Field(ge=0, le=1000)] = 10
+    reject_arm_collisions: bool = False
+    collision_points: Annotated[int, Field(ge=1, le=100_000)] = 512
 
     @field_validator("gripper_joints", mode="before")
     @classmethod
@@ -335,6 +348,18 @@ def panda_options(**overrides) -> RobotOptions:
     return RobotOptions(**kw)
 
 
+#: Packaged (and registry) robots by name: ``robot: spot_arm`` in a task config, or
+#: ``robot: {preset: spot_arm, base: ...}`` with fields replaced.
+PRESETS = {"spot_arm": spot_arm_options, "panda": panda_options}
+
+
+def robot_preset(name: str, **overrides) -> RobotOptions:
+    """The :class:`RobotOptions` of a named robot (:data:`PRESETS`), fields replaced by ``overrides``."""
+    if name not in PRESETS:
+        raise input_error("robot", "preset", f"unknown robot {name!r}; known: {sorted(PRESETS)}")
+    return PRESETS[name](**overrides)
+
+
 # ----------------------------------------------------------------------------------------------
 # loading
 
@@ -533,3 +558,33 @@ def load_robot(options: RobotOptions, base_dir: str | os.PathLike | None = None)
         tol_rot_rad=float(np.deg2rad(options.ik_tol_rot_deg)),
     )
     return robot
+
+
+def urdf_options(urdf: str | os.PathLike, **overrides) -> RobotOptions:
+    """:class:`RobotOptions` for a bare URDF: the tool is its last frame, the arm joints are the
+    movable joints that move it (root to tip); other joints stay at zero (clipped to their limits).
+
+    Raises
+    ------
+    FteError
+        A missing or unparsable URDF, or one without a movable joint.
+    """
+    path = Path(urdf)
+    if not path.is_file():
+        raise input_error(path, None, "URDF file not found")
+    _check_urdf_xml(path, ())
+    pin = _import_pinocchio()
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except Exception as e:
+        raise input_error(path, None, f"pinocchio could not build a model from it: {e}") from None
+    fr = model.frames[len(model.frames) - 1]
+    chain, j = [], int(fr.parentJoint)
+    while j > 0:
+        chain.append(model.names[j])
+        j = int(model.parents[j])
+    if not chain:
+        raise input_error(path, None, "no movable joint moves its last frame")
+    kw = dict(urdf=str(path), arm_joints=tuple(reversed(chain)), tool_frame=fr.name)
+    kw.update(overrides)
+    return RobotOptions(**kw)

@@ -275,7 +275,10 @@ def concat_results(parts: list):
     p0 = parts[0].perturbations
     pb = PerturbationBatch(seed=p0.seed, object_names=p0.object_names,
                            **{f: np.concatenate([getattr(r.perturbations, f) for r in parts])
-                              for f in ("index", "objects", "goal_noise", "task", "start", "time_scale")})
+                              for f in ("index", "objects", "goal_noise", "task", "start", "time_scale")},
+                           attempt=None if all(r.perturbations.attempt is None for r in parts) else np.concatenate(
+                               [np.zeros(r.perturbations.n, np.int64) if r.perturbations.attempt is None
+                                else r.perturbations.attempt for r in parts]))
     poses = {k: np.concatenate([r.object_poses[k] for r in parts]) for k in parts[0].object_poses}
     return SynthResult(batch=concat_batches([r.batch for r in parts]), perturbations=pb, object_poses=poses,
                        wall_time_s=float(sum(r.wall_time_s for r in parts)))

@@ -71,6 +71,10 @@ class OutputPlan:
         Formats of ``formats`` whose writer is not opened here: everything else is written as if
         they were (images stay out of demos.h5), and the episodes go to ``sink``, from which a
         merge writes them (a shard of a sharded run defers ``lerobot``).
+    demo_attrs : callable, optional
+        ``demo_attrs(i) -> dict``: extra attributes of demo ``i`` (the robot stage's feasibility flags).
+    robot : fte.robot.Robot, optional
+        Render this robot (posed by ``arm_q``) instead of the procedural gripper.
     """
 
     out_dir: Path
@@ -84,6 +88,8 @@ class OutputPlan:
     joint_names: tuple[str, ...] = ()
     total_demos: int | None = None
     defer: tuple[str, ...] = ()
+    demo_attrs: object = None
+    robot: object = None
 
 
 def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
@@ -162,7 +168,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         from ..scene.render.demos import camera_perturbations
         from .render import demo_renderer
 
-        renderer = demo_renderer(cfg, scene, plan.renderer)
+        renderer = demo_renderer(cfg, scene, plan.renderer, robot=plan.robot)
         cams = renderer.camera_names
     resample = plan.render or bool(plan.formats)
     key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
@@ -219,6 +225,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                 "fte_goals_quat_xyzw": b.goals.quat_xyzw[i],
                 "fte_object_poses": {nm: res.object_poses[nm][i].round(9).tolist() for nm in res.object_poses},
                 "fte_method": plan.method,
+                **(plan.demo_attrs(i) if plan.demo_attrs is not None else {}),
             }
             t, p, q, g = b.t[i], b.pos[i], b.quat_xyzw[i], b.gripper[i]
             jq = None if arm_q is None else arm_q[i]
@@ -235,7 +242,7 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     pert = camera_perturbations(renderer.rig, res.perturbations.seed, idx)
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
                                                      jitter_seed=[res.perturbations.seed, idx, 0x1D],
-                                                     progress=_frame_progress(bar, i, n))
+                                                     progress=_frame_progress(bar, i, n), joints=jr)
                     images = {k: frames[c] for k, c in zip(keys, cams)} if h5_images else {}
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}
