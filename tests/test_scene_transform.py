@@ -126,6 +126,23 @@ def test_transform_scene_covariances_means_and_colours():
         assert a.dtype == np.float32
 
 
+def test_transform_scene_orientations_are_scipys_composition():
+    """The orientations are those of scipy's ``Rotation.from_matrix(R) * Rotation.from_quat(q)`` (the
+    implementation before the numpy one), float32 value for value, for unnormalised inputs too."""
+    rng = np.random.default_rng(9)
+    scene = _random_scene(rng)
+    q = (scene.quats_wxyz * rng.uniform(0.2, 3.0, (scene.n, 1))).astype(np.float32)
+    scene = GaussianScene(scene.means, q, scene.scales, scene.opacities, scene.sh)
+    for k in range(20):
+        sim = _sim(100 + k, 1.0)
+        ref = Rotation.from_matrix(sim.rotation) * Rotation.from_quat(q[:, [1, 2, 3, 0]].astype(np.float64))
+        np.testing.assert_array_equal(transform_scene(scene, sim).quats_wxyz,
+                                      ref.as_quat()[:, [3, 0, 1, 2]].astype(np.float32))
+    q[3] = 0.0
+    with pytest.raises(FteError, match="quats_wxyz"):
+        transform_scene(GaussianScene(scene.means, q, scene.scales, scene.opacities, scene.sh), _sim(1, 1.0))
+
+
 def test_transform_scene_inverse_round_trip():
     rng = np.random.default_rng(6)
     scene = _random_scene(rng, degree=2)

@@ -26,6 +26,7 @@ gripper's pose and opening).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
@@ -51,12 +52,29 @@ from .cpu import (
     TILE_SIZE,
     RenderResult,
     _bin_tiles,
-    _composite,
-    _composite_tile,
+    _POW_SAFE,
+    _R_B,
+    _R_BX,
+    _R_BY,
+    _R_CA,
+    _R_CB,
+    _R_CC,
+    _R_G,
+    _R_OP,
+    _R_QX,
+    _R_QXY,
+    _R_QY,
+    _R_R,
+    _R_U,
+    _R_V,
+    ALPHA_MAX,
+    T_MIN,
     _fetch_add,
     _gather_sorted,
+    _power,
     _preprocess,
     _radix_argsort_u32,
+    _unpack_box,
 )
 
 __all__ = ["Part", "IncrementalRenderer"]
@@ -224,10 +242,152 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
     return cur, dirty[:nd], tile_start, lists
 
 
+# A tile's compositing state, one row after another: per row 16 lanes each of transmittance, r, g,
+# b, depth sum, and the Gaussian factor exp(power) of the Gaussian being added. One buffer with
+# fixed offsets, so the lane loop below has no possible aliasing and LLVM vectorises it.
+_L = TILE_SIZE
+_ROW = 6 * _L
+_S_T, _S_R, _S_G, _S_B, _S_Z, _S_E = (c * _L for c in range(6))
+if _L != 16:  # the lane masks are int64 bit sets and the lane loop is unrolled for 16
+    raise ImportError("incremental compositor expects 16-pixel tiles")
+
+
+@njit(cache=True, inline="always")
+def _add_row(m, rs, op, cr, cg, cb, z):
+    """Add one Gaussian to the pixels of one tile row whose bit is set in ``m``.
+
+    ``rs`` is the row's state (``_ROW`` values) with the Gaussian factor in lanes ``_S_E``.
+    Per pixel this is exactly the scalar compositor's arithmetic
+    (:func:`fte.scene.render.cpu._composite_tile`), written without branches over all 16 lanes
+    (pixels not in ``m`` keep their state), so it runs as a few vector instructions. Returns the
+    bits of the pixels that stopped (``T (1 - alpha) < T_MIN``: not added, done).
+    """
+    stop = np.int64(0)
+    for lane in range(_L):
+        alpha = min(ALPHA_MAX, op * rs[_S_E + lane])
+        t_old = rs[_S_T + lane]
+        t_new = t_old * (1.0 - alpha)
+        hit = (((m >> lane) & 1) != 0) & (alpha >= ALPHA_MIN)
+        add = hit & (t_new >= T_MIN)
+        stop |= np.int64(hit & (t_new < T_MIN)) << lane
+        w = alpha * t_old
+        r0 = rs[_S_R + lane]
+        g0 = rs[_S_G + lane]
+        b0 = rs[_S_B + lane]
+        z0 = rs[_S_Z + lane]
+        rs[_S_R + lane] = r0 + w * cr if add else r0
+        rs[_S_G + lane] = g0 + w * cg if add else g0
+        rs[_S_B + lane] = b0 + w * cb if add else b0
+        rs[_S_Z + lane] = z0 + w * z if add else z0
+        rs[_S_T + lane] = t_new if add else t_old
+    return stop
+
+
+@njit(cache=True)
+def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
+                          out_rgb, out_alpha, out_depth):
+    """:func:`fte.scene.render.cpu._composite_tile`, bit for bit, with the per-pixel work of each
+    row done by :func:`_add_row` (vectorised) instead of a branchy scalar loop.
+
+    The Gaussian factors of a row are formed by the same recurrence, in the same order, from the
+    same starting values (the first and last rows with a live pixel, as there), so every pixel
+    sees the same numbers; only the pixels outside the box or already stopped are computed and
+    thrown away instead of skipped.
+    """
+    ty, tx = t // tiles_x, t % tiles_x
+    x0, y0 = tx * _L, ty * _L
+    x1, y1 = min(x0 + _L, width), min(y0 + _L, height)
+    tw, th = x1 - x0, y1 - y0
+    st = np.zeros(th * _ROW)
+    for r in range(th):
+        st[r * _ROW + _S_T:r * _ROW + _S_T + _L] = 1.0
+    # bit (x - x0) of live[row] is set while that pixel is still compositing
+    live = np.full(th, (np.int64(1) << tw) - 1)
+    remaining = tw * th
+    for k in range(tile_start[t], tile_start[t + 1]):
+        j = lists[k]
+        bx0, bx1, by0, by1 = _unpack_box(sreci[j, _R_BX], sreci[j, _R_BY])
+        gy0, gy1 = max(by0, y0), min(by1, y1 - 1)
+        gx0, gx1 = max(bx0, x0), min(bx1, x1 - 1)
+        if gx0 > gx1 or gy0 > gy1:
+            continue
+        lx0, lx1 = gx0 - x0, gx1 - x0
+        boxspan = ((np.int64(1) << (lx1 - lx0 + 1)) - 1) << lx0
+        while gy0 <= gy1 and (live[gy0 - y0] & boxspan) == 0:
+            gy0 += 1
+        if gy0 > gy1:
+            continue
+        while (live[gy1 - y0] & boxspan) == 0:
+            gy1 -= 1
+        u = np.float64(srec[j, _R_U])
+        v = np.float64(srec[j, _R_V])
+        ca = np.float64(srec[j, _R_CA])
+        cb = np.float64(srec[j, _R_CB])
+        cc = np.float64(srec[j, _R_CC])
+        op = np.float64(srec[j, _R_OP])
+        dx0 = gx0 + 0.5 - u
+        dy0 = gy0 + 0.5 - v
+        dx1 = gx1 + 0.5 - u
+        dy1 = gy1 + 0.5 - v
+        pmin = min(min(_power(dx0, dy0, ca, cb, cc), _power(dx1, dy0, ca, cb, cc)),
+                   min(_power(dx0, dy1, ca, cb, cc), _power(dx1, dy1, ca, cb, cc)))
+        cr = np.float64(srec[j, _R_R])
+        cg = np.float64(srec[j, _R_G])
+        cbl = np.float64(srec[j, _R_B])
+        z = np.float64(srec[j, _R_Z])
+        slow = pmin < -_POW_SAFE  # exp per pixel (see cpu._composite_tile)
+        e_row = s_row = s_col = qx = qy = qxy = 0.0
+        if not slow:
+            e_row = math.exp(-0.5 * (ca * dx0 * dx0 + cc * dy0 * dy0) - cb * dx0 * dy0)
+            s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0)
+            s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0)
+            qx = np.float64(srec[j, _R_QX])
+            qy = np.float64(srec[j, _R_QY])
+            qxy = np.float64(srec[j, _R_QXY])
+        for py in range(gy0, gy1 + 1):
+            r = py - y0
+            m = live[r] & boxspan
+            if m != 0:
+                rs = st[r * _ROW:(r + 1) * _ROW]
+                if slow:
+                    dy = py + 0.5 - v
+                    for lx in range(lx0, lx1 + 1):
+                        rs[_S_E + lx] = math.exp(_power(x0 + lx + 0.5 - u, dy, ca, cb, cc))
+                else:
+                    e = e_row
+                    s = s_row
+                    for lx in range(lx0, lx1 + 1):
+                        rs[_S_E + lx] = e
+                        e *= s
+                        s *= qx
+                stopped = _add_row(m, rs, op, cr, cg, cbl, z)
+                if stopped != 0:
+                    live[r] &= ~stopped
+                    for lx in range(lx0, lx1 + 1):
+                        remaining -= (stopped >> lx) & 1
+            if not slow:
+                e_row *= s_col
+                s_col *= qy
+                s_row *= qxy
+        if remaining == 0:
+            break
+    for py in range(y0, y1):
+        for px in range(x0, x1):
+            p = (py - y0) * _ROW + (px - x0)
+            tt = st[p + _S_T]
+            a = 1.0 - tt
+            out_rgb[py, px, 0] = st[p + _S_R] + tt * bg[0]
+            out_rgb[py, px, 1] = st[p + _S_G] + tt * bg[1]
+            out_rgb[py, px, 2] = st[p + _S_B] + tt * bg[2]
+            out_alpha[py, px] = a
+            out_depth[py, px] = st[p + _S_Z] / a if a > 0.0 else 0.0
+
+
 @njit(cache=True, parallel=True)
-def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, tile, bg,
+def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
                     out_rgb, out_alpha, out_depth, nthreads, ctr):
-    """:func:`fte.scene.render.cpu._composite` over the listed tiles only."""
+    """:func:`fte.scene.render.cpu._composite` (same pixels, bit for bit) over the listed tiles,
+    by :func:`_composite_tile_lanes`."""
     n = tiles.shape[0]
     cost = np.empty(n, np.int64)
     for i in range(n):
@@ -239,8 +399,8 @@ def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_
             i = _fetch_add(ctr, 0, 1)
             if i >= n:
                 break
-            _composite_tile(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
-                            tile, bg, out_rgb, out_alpha, out_depth)
+            _composite_tile_lanes(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
+                                  bg, out_rgb, out_alpha, out_depth)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -413,8 +573,8 @@ class IncrementalRenderer:
         rgb = np.empty((height, width, 3), np.float32)
         alpha = np.empty((height, width), np.float32)
         dimg = np.empty((height, width), np.float32)
-        _composite(tile_start, lists, sreci.view(np.float32), sreci, width, height, tiles_x, n_tiles, TILE_SIZE,
-                   self.background, rgb, alpha, dimg, nt, ctr[12:13])
+        _composite_some(np.arange(n_tiles), tile_start, lists, sreci.view(np.float32), sreci, width, height,
+                        tiles_x, self.background, rgb, alpha, dimg, nt, ctr[12:13])
         return RenderResult(rgb=rgb, alpha=alpha, depth=dimg)
 
     def _static_view(self, viewmat, K, width, height) -> _StaticView:
@@ -455,7 +615,7 @@ class IncrementalRenderer:
                                                     m_s, prev, changed, first)
         if len(dirty):
             _composite_some(dirty, tile_start, lists, srec_all.view(np.float32), srec_all, width, height, tiles_x,
-                            TILE_SIZE, self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
+                            self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
         view.keys, view.mask = keys, cur
         self.last_dirty = len(dirty) / n_tiles  # share of tiles composited (diagnostics)
         return RenderResult(rgb=view.rgb.copy(), alpha=view.alpha.copy(), depth=view.depth.copy())
