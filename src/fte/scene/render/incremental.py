@@ -242,65 +242,74 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
     return cur, dirty[:nd], tile_start, lists
 
 
-# A tile's compositing state, one row after another: per row 16 lanes each of transmittance, r, g,
-# b, depth sum, and the Gaussian factor exp(power) of the Gaussian being added. One buffer with
-# fixed offsets, so the lane loop below has no possible aliasing and LLVM vectorises it.
+# A tile's compositing state, channel after channel, each channel the tile's 256 pixels row-major:
+# transmittance, r, g, b, depth sum, the Gaussian factor exp(power) of the Gaussian being added,
+# and a live flag (1 while the pixel composites; 0 once stopped, and for pixels off the image).
+# A Gaussian's rows are then one contiguous range of every channel, at fixed distances from one
+# another, which LLVM vectorises without alias checks.
 _L = TILE_SIZE
-_ROW = 6 * _L
-_S_T, _S_R, _S_G, _S_B, _S_Z, _S_E = (c * _L for c in range(6))
-if _L != 16:  # the lane masks are int64 bit sets and the lane loop is unrolled for 16
+_P = _L * _L
+_S_T, _S_R, _S_G, _S_B, _S_Z, _S_E, _S_V = (c * _P for c in range(7))
+if _L != 16:  # live rows are int64 bit sets, lanes are found as q & 15
     raise ImportError("incremental compositor expects 16-pixel tiles")
 
 
 @njit(cache=True, inline="always")
-def _add_row(m, rs, op, cr, cg, cb, z):
-    """Add one Gaussian to the pixels of one tile row whose bit is set in ``m``.
+def _add_gaussian(st, q0, q1, lx0, lx1, op, cr, cg, cb, z):
+    """Add one Gaussian to the tile pixels ``q0 .. q1 - 1`` (row-major, a multiple of 4 long)
+    that lie in its columns ``lx0 .. lx1`` and are live; the Gaussian factor is in ``_S_E``.
 
-    ``rs`` is the row's state (``_ROW`` values) with the Gaussian factor in lanes ``_S_E``.
     Per pixel this is exactly the scalar compositor's arithmetic
-    (:func:`fte.scene.render.cpu._composite_tile`), written without branches over all 16 lanes
-    (pixels not in ``m`` keep their state), so it runs as a few vector instructions. Returns the
-    bits of the pixels that stopped (``T (1 - alpha) < T_MIN``: not added, done).
+    (:func:`fte.scene.render.cpu._composite_tile`), written without branches (other pixels keep
+    their state), so it runs as vector instructions. Returns how many pixels stopped
+    (``T (1 - alpha) < T_MIN``: not added, done).
     """
-    stop = np.int64(0)
-    for lane in range(_L):
-        alpha = min(ALPHA_MAX, op * rs[_S_E + lane])
-        t_old = rs[_S_T + lane]
+    nstop = 0
+    span = lx1 - lx0
+    sq = st[q0:]
+    for i in range(q1 - q0):
+        alpha = min(ALPHA_MAX, op * sq[_S_E + i])
+        t_old = sq[_S_T + i]
         t_new = t_old * (1.0 - alpha)
-        hit = (((m >> lane) & 1) != 0) & (alpha >= ALPHA_MIN)
+        d = ((q0 + i) & (_L - 1)) - lx0
+        hit = (d >= 0) & (d <= span) & (sq[_S_V + i] != 0.0) & (alpha >= ALPHA_MIN)
         add = hit & (t_new >= T_MIN)
-        stop |= np.int64(hit & (t_new < T_MIN)) << lane
+        stop = hit & (t_new < T_MIN)
+        nstop += np.int64(stop)
         w = alpha * t_old
-        r0 = rs[_S_R + lane]
-        g0 = rs[_S_G + lane]
-        b0 = rs[_S_B + lane]
-        z0 = rs[_S_Z + lane]
-        rs[_S_R + lane] = r0 + w * cr if add else r0
-        rs[_S_G + lane] = g0 + w * cg if add else g0
-        rs[_S_B + lane] = b0 + w * cb if add else b0
-        rs[_S_Z + lane] = z0 + w * z if add else z0
-        rs[_S_T + lane] = t_new if add else t_old
-    return stop
+        r0 = sq[_S_R + i]
+        g0 = sq[_S_G + i]
+        b0 = sq[_S_B + i]
+        z0 = sq[_S_Z + i]
+        v0 = sq[_S_V + i]
+        sq[_S_R + i] = r0 + w * cr if add else r0
+        sq[_S_G + i] = g0 + w * cg if add else g0
+        sq[_S_B + i] = b0 + w * cb if add else b0
+        sq[_S_Z + i] = z0 + w * z if add else z0
+        sq[_S_T + i] = t_new if add else t_old
+        sq[_S_V + i] = 0.0 if stop else v0
+    return nstop
 
 
 @njit(cache=True)
 def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
                           out_rgb, out_alpha, out_depth):
     """:func:`fte.scene.render.cpu._composite_tile`, bit for bit, with the per-pixel work of each
-    row done by :func:`_add_row` (vectorised) instead of a branchy scalar loop.
+    Gaussian done by :func:`_add_gaussian` (vectorised) instead of a branchy scalar loop.
 
     The Gaussian factors of a row are formed by the same recurrence, in the same order, from the
-    same starting values (the first and last rows with a live pixel, as there), so every pixel
-    sees the same numbers; only the pixels outside the box or already stopped are computed and
-    thrown away instead of skipped.
+    same starting values (the first row with a live pixel in the box, as there), so every pixel
+    sees the same numbers; pixels of the box's rows outside its columns, or already stopped, are
+    computed and thrown away instead of skipped.
     """
     ty, tx = t // tiles_x, t % tiles_x
     x0, y0 = tx * _L, ty * _L
     x1, y1 = min(x0 + _L, width), min(y0 + _L, height)
     tw, th = x1 - x0, y1 - y0
-    st = np.zeros(th * _ROW)
+    st = np.zeros(7 * _P)
+    st[_S_T:_S_T + _P] = 1.0
     for r in range(th):
-        st[r * _ROW + _S_T:r * _ROW + _S_T + _L] = 1.0
+        st[_S_V + r * _L:_S_V + r * _L + tw] = 1.0
     # bit (x - x0) of live[row] is set while that pixel is still compositing
     live = np.full(th, (np.int64(1) << tw) - 1)
     remaining = tw * th
@@ -331,56 +340,55 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
         dy1 = gy1 + 0.5 - v
         pmin = min(min(_power(dx0, dy0, ca, cb, cc), _power(dx1, dy0, ca, cb, cc)),
                    min(_power(dx0, dy1, ca, cb, cc), _power(dx1, dy1, ca, cb, cc)))
-        cr = np.float64(srec[j, _R_R])
-        cg = np.float64(srec[j, _R_G])
-        cbl = np.float64(srec[j, _R_B])
-        z = np.float64(srec[j, _R_Z])
-        slow = pmin < -_POW_SAFE  # exp per pixel (see cpu._composite_tile)
-        e_row = s_row = s_col = qx = qy = qxy = 0.0
-        if not slow:
+        if pmin < -_POW_SAFE:  # exp per pixel (see cpu._composite_tile)
+            for py in range(gy0, gy1 + 1):
+                dy = py + 0.5 - v
+                b = _S_E + (py - y0) * _L
+                for lx in range(lx0, lx1 + 1):
+                    st[b + lx] = math.exp(_power(x0 + lx + 0.5 - u, dy, ca, cb, cc))
+        else:
             e_row = math.exp(-0.5 * (ca * dx0 * dx0 + cc * dy0 * dy0) - cb * dx0 * dy0)
             s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0)
             s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0)
             qx = np.float64(srec[j, _R_QX])
             qy = np.float64(srec[j, _R_QY])
             qxy = np.float64(srec[j, _R_QXY])
-        for py in range(gy0, gy1 + 1):
-            r = py - y0
-            m = live[r] & boxspan
-            if m != 0:
-                rs = st[r * _ROW:(r + 1) * _ROW]
-                if slow:
-                    dy = py + 0.5 - v
-                    for lx in range(lx0, lx1 + 1):
-                        rs[_S_E + lx] = math.exp(_power(x0 + lx + 0.5 - u, dy, ca, cb, cc))
-                else:
+            for py in range(gy0, gy1 + 1):
+                if (live[py - y0] & boxspan) != 0:
                     e = e_row
                     s = s_row
+                    b = _S_E + (py - y0) * _L
                     for lx in range(lx0, lx1 + 1):
-                        rs[_S_E + lx] = e
+                        st[b + lx] = e
                         e *= s
                         s *= qx
-                stopped = _add_row(m, rs, op, cr, cg, cbl, z)
-                if stopped != 0:
-                    live[r] &= ~stopped
-                    for lx in range(lx0, lx1 + 1):
-                        remaining -= (stopped >> lx) & 1
-            if not slow:
                 e_row *= s_col
                 s_col *= qy
                 s_row *= qxy
-        if remaining == 0:
-            break
+        # the box's pixels, rounded out to whole groups of 4 (rows are 16 long)
+        q0 = ((gy0 - y0) * _L + lx0) & ~3
+        q1 = ((gy1 - y0) * _L + lx1 + 4) & ~3
+        nstop = _add_gaussian(st, q0, q1, lx0, lx1, op, np.float64(srec[j, _R_R]), np.float64(srec[j, _R_G]),
+                              np.float64(srec[j, _R_B]), np.float64(srec[j, _R_Z]))
+        if nstop != 0:
+            remaining -= nstop
+            for r in range(gy0 - y0, gy1 - y0 + 1):
+                lv = np.int64(0)
+                for lx in range(tw):
+                    lv |= np.int64(st[_S_V + r * _L + lx] != 0.0) << lx
+                live[r] = lv
+            if remaining == 0:
+                break
     for py in range(y0, y1):
         for px in range(x0, x1):
-            p = (py - y0) * _ROW + (px - x0)
-            tt = st[p + _S_T]
+            p = (py - y0) * _L + (px - x0)
+            tt = st[_S_T + p]
             a = 1.0 - tt
-            out_rgb[py, px, 0] = st[p + _S_R] + tt * bg[0]
-            out_rgb[py, px, 1] = st[p + _S_G] + tt * bg[1]
-            out_rgb[py, px, 2] = st[p + _S_B] + tt * bg[2]
+            out_rgb[py, px, 0] = st[_S_R + p] + tt * bg[0]
+            out_rgb[py, px, 1] = st[_S_G + p] + tt * bg[1]
+            out_rgb[py, px, 2] = st[_S_B + p] + tt * bg[2]
             out_alpha[py, px] = a
-            out_depth[py, px] = st[p + _S_Z] / a if a > 0.0 else 0.0
+            out_depth[py, px] = st[_S_Z + p] / a if a > 0.0 else 0.0
 
 
 @njit(cache=True, parallel=True)
