@@ -348,8 +348,10 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
                     st[b + lx] = math.exp(_power(x0 + lx + 0.5 - u, dy, ca, cb, cc))
         else:
             e_row = math.exp(-0.5 * (ca * dx0 * dx0 + cc * dy0 * dy0) - cb * dx0 * dy0)
-            s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0)
-            s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0)
+            # the steps along a row and down a column (not needed, so not formed, for a box one
+            # pixel wide or one row high: the values used are the same)
+            s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0) if lx1 > lx0 else 1.0
+            s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0) if gy1 > gy0 else 1.0
             qx = np.float64(srec[j, _R_QX])
             qy = np.float64(srec[j, _R_QY])
             qxy = np.float64(srec[j, _R_QXY])
@@ -365,11 +367,17 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
                 e_row *= s_col
                 s_col *= qy
                 s_row *= qxy
-        # the box's pixels, rounded out to whole groups of 4 (rows are 16 long)
-        q0 = ((gy0 - y0) * _L + lx0) & ~3
-        q1 = ((gy1 - y0) * _L + lx1 + 4) & ~3
-        nstop = _add_gaussian(st, q0, q1, lx0, lx1, op, np.float64(srec[j, _R_R]), np.float64(srec[j, _R_G]),
-                              np.float64(srec[j, _R_B]), np.float64(srec[j, _R_Z]))
+        cr, cg, cbl, z = (np.float64(srec[j, _R_R]), np.float64(srec[j, _R_G]), np.float64(srec[j, _R_B]),
+                          np.float64(srec[j, _R_Z]))
+        # the box's columns rounded out to whole groups of 4 pixels (rows are 16 long): row by row
+        # if that is narrower than a row, else the box's rows in one run
+        a0, a1 = lx0 & ~3, (lx1 + 4) & ~3
+        if a1 - a0 < _L and gy1 > gy0:
+            nstop = 0
+            for r in range(gy0 - y0, gy1 - y0 + 1):
+                nstop += _add_gaussian(st, r * _L + a0, r * _L + a1, lx0, lx1, op, cr, cg, cbl, z)
+        else:
+            nstop = _add_gaussian(st, (gy0 - y0) * _L + a0, (gy1 - y0) * _L + a1, lx0, lx1, op, cr, cg, cbl, z)
         if nstop != 0:
             remaining -= nstop
             for r in range(gy0 - y0, gy1 - y0 + 1):
