@@ -96,6 +96,49 @@ def test_incremental_equals_full_render_static_and_moving_cameras(antialiased):
         assert ref.alpha.max() > 0.5
 
 
+def _gaussians(scene):
+    return scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh
+
+
+def test_lane_compositor_equals_scalar_compositor():
+    """The incremental renderer's vectorised tile compositor gives the scalar one's pixels bit for
+    bit where its special cases are: pixels that stop (T < 1e-4) part-way, long tilted needles whose
+    box corners underflow exp (the per-pixel exp path), boxes one pixel wide or high, and tiles cut
+    by the image edge. The reference is ``render()``, whose compositor is the scalar loop."""
+    rng = np.random.default_rng(11)
+    cam = Camera.look_at((0.3, -0.2, -2.5), (0, 0, 0), up=(0, -1, 0), width=56, height=40, fov_y=np.deg2rad(40))
+    # dense opaque layers: most pixels stop
+    dense = _random(rng, 300, (0, 0, 0), 0.8, scale=(0.05, 0.4))
+    dense = GaussianScene(dense.means, dense.quats_wxyz, dense.scales, rng.uniform(0.9, 1.0, 300).astype(np.float32),
+                          dense.sh)
+    # needles, 6-sigma length 70-220 px in the 160 x 112 image and sub-pixel thick, at many angles (their
+    # box corners are far below exp's range)
+    n = 40
+    ang = rng.uniform(0, np.pi, n)
+    q = np.c_[np.cos(ang / 2), np.zeros(n), np.zeros(n), np.sin(ang / 2)]  # about the view axis (z)
+    needles = GaussianScene(means=np.c_[rng.uniform(-0.6, 0.6, (n, 2)), np.full(n, 0.0)].astype(np.float32),
+                            quats_wxyz=q.astype(np.float32),
+                            scales=np.c_[rng.uniform(0.2, 0.6, n), np.full((n, 2), 1e-5)].astype(np.float32),
+                            opacities=rng.uniform(0.5, 1.0, n).astype(np.float32),
+                            sh=rng.normal(0, 0.5, (n, 1, 3)).astype(np.float32))
+    # tiny Gaussians: boxes of one or two pixels
+    tiny = _random(rng, 400, (0, 0, 0), 0.7, scale=(1e-4, 2e-3), degree=0)
+    for scene, sizes in ((dense, [(56, 40), (17, 33)]), (needles, [(56, 40), (160, 112)]),
+                         (tiny, [(56, 40), (1, 1), (31, 16)])):
+        inc = IncrementalRenderer(scene, background=(0.2, 0.3, 0.4))
+        for w, h in sizes:
+            k = cam.K.copy()
+            k[0, 2], k[1, 2] = w / 2 + 0.37, h / 2 - 0.21
+            ours = inc.render("c", cam.viewmat, k, w, h, reuse=False)
+            ref = render(*_gaussians(scene), cam.viewmat, k, w, h, background=(0.2, 0.3, 0.4))
+            for a, b in ((ours.rgb, ref.rgb), (ours.alpha, ref.alpha), (ours.depth, ref.depth)):
+                np.testing.assert_array_equal(a, b, err_msg=f"{w}x{h}")
+            assert ref.alpha.max() > 0.1
+    assert (ref.alpha > 0).mean() > 0.01  # the tiny Gaussians are drawn
+    dense_ref = render(*_gaussians(dense), cam.viewmat, cam.K, 56, 40)
+    assert (dense_ref.alpha > 0.9998).mean() > 0.3  # many pixels stopped
+
+
 def test_block_culling_is_conservative():
     """Blocks the culling drops hold no Gaussian the projection would keep."""
     from fte.scene.render.cpu import _NREC, EPS2D, _preprocess
