@@ -139,6 +139,25 @@ def test_lane_compositor_equals_scalar_compositor():
     assert (dense_ref.alpha > 0.9998).mean() > 0.3  # many pixels stopped
 
 
+def test_bin_tiles16_equals_cpu_binning():
+    """The incremental renderer's binning gives cpu._bin_tiles' per-tile lists (same order)."""
+    from fte.scene.render.cpu import _bin_tiles
+    from fte.scene.render.incremental import _bin_tiles16
+
+    rng = np.random.default_rng(3)
+    for w, h, m in ((320, 240, 5000), (17, 33, 300), (1, 1, 5), (100, 60, 0)):
+        x0, y0 = rng.integers(0, w, m), rng.integers(0, h, m)
+        x1 = np.minimum(x0 + rng.geometric(0.1, m) - 1, w - 1)
+        y1 = np.minimum(y0 + rng.geometric(0.1, m) - 1, h - 1)
+        boxes = np.c_[x0 | (x1 << 16), y0 | (y1 << 16)].astype(np.int32)
+        tx, n_tiles = (w + 15) // 16, ((w + 15) // 16) * ((h + 15) // 16)
+        ref = _bin_tiles(boxes, tx, n_tiles, 16, 2, np.zeros(2, np.int64))
+        ours = _bin_tiles16(boxes, tx, n_tiles)
+        np.testing.assert_array_equal(ours[0], ref[0])
+        np.testing.assert_array_equal(ours[1], ref[1])
+        assert w == 1 or m == 0 or ref[0][-1] > m  # boxes spanning several tiles
+
+
 def test_block_culling_is_conservative():
     """Blocks the culling drops hold no Gaussian the projection would keep."""
     from fte.scene.render.cpu import _NREC, EPS2D, _preprocess

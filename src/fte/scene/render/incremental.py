@@ -242,6 +242,33 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
     return cur, dirty[:nd], tile_start, lists
 
 
+@njit(cache=True)
+def _bin_tiles16(boxes, tiles_x, n_tiles):
+    """:func:`fte.scene.render.cpu._bin_tiles` for 16-pixel tiles (the same ``tile_start`` and
+    ``lists``), in one thread: tile indices by shifts instead of divisions by a run-time tile size,
+    which made the binning cost more than the projection it follows."""
+    m = boxes.shape[0]
+    tile_start = np.zeros(n_tiles + 1, np.int64)
+    for j in range(m):
+        bx, by = boxes[j, 0], boxes[j, 1]
+        tx0, tx1 = (bx & 0xFFFF) >> 4, bx >> 20
+        for ty in range((by & 0xFFFF) >> 4, (by >> 20) + 1):
+            for t in range(ty * tiles_x + tx0, ty * tiles_x + tx1 + 1):
+                tile_start[t + 1] += 1
+    for t in range(n_tiles):
+        tile_start[t + 1] += tile_start[t]
+    fill = tile_start[:-1].copy()
+    lists = np.empty(tile_start[n_tiles], np.int32)
+    for j in range(m):
+        bx, by = boxes[j, 0], boxes[j, 1]
+        tx0, tx1 = (bx & 0xFFFF) >> 4, bx >> 20
+        for ty in range((by & 0xFFFF) >> 4, (by >> 20) + 1):
+            for t in range(ty * tiles_x + tx0, ty * tiles_x + tx1 + 1):
+                lists[fill[t]] = j
+                fill[t] += 1
+    return tile_start, lists
+
+
 # A tile's compositing state, channel after channel, each channel the tile's 256 pixels row-major:
 # transmittance, r, g, b, depth sum, the Gaussian factor exp(power) of the Gaussian being added,
 # and a live flag (1 while the pixel composites; 0 once stopped, and for pixels off the image).
@@ -585,7 +612,7 @@ class IncrementalRenderer:
         ids = np.flatnonzero(valid).astype(np.int32)
         order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
-        tile_start, lists = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, nt, ctr[10:12])
+        tile_start, lists = _bin_tiles16(boxes, tiles_x, n_tiles)
         rgb = np.empty((height, width, 3), np.float32)
         alpha = np.empty((height, width), np.float32)
         dimg = np.empty((height, width), np.float32)
@@ -598,7 +625,7 @@ class IncrementalRenderer:
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
         _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height)
         ctr = np.zeros(2, np.int64)
-        ts_s, lists_s = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, numba.get_num_threads(), ctr)
+        ts_s, lists_s = _bin_tiles16(boxes, tiles_x, n_tiles)
         return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
                            srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
                            rgb=np.empty((height, width, 3), np.float32),
@@ -618,7 +645,7 @@ class IncrementalRenderer:
             view.srec_all = grown
         view.srec_all[m_s:m_s + m_d] = sreci_d
         ctr = np.zeros(4, np.int64)
-        ts_d, lists_d = _bin_tiles(boxes_d, tiles_x, n_tiles, TILE_SIZE, nt, ctr[0:2])
+        ts_d, lists_d = _bin_tiles16(boxes_d, tiles_x, n_tiles)
         first = view.keys is None or len(view.keys) != len(keys)
         changed = np.int64(0)
         if not first:
