@@ -25,6 +25,7 @@ BENCHES = [
     ("obstacle-aware synthesis vs movement_primitives", "bench_avoid.py", [], ["--gaussians", "300000", "--demos", "64"]),
     ("FTE vs the baselines", "bench_baselines.py", [], ["--demos", "64"]),
     ("CPU renderer", "bench_render.py", [], ["--quick"]),
+    ("rendered demo, incremental vs full render", "bench_render_demo.py", [], ["--repeats", "1"]),
     ("storage per rendered demo", "bench_storage.py", ["--demos", "1"], ["--demos", "1"]),
 ]
 

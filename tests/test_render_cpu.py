@@ -300,6 +300,25 @@ def test_background_alpha_depth():
     assert u8.dtype == np.uint8 and np.array_equal(u8, np.round(np.clip(ours.rgb, 0, 1) * 255).astype(np.uint8))
 
 
+def test_rgb_uint8_is_numpys_rounding():
+    """RenderResult.rgb_uint8 (one numba pass) equals numpy's float32 clip * 255 + 0.5 cast, also at
+    the rounding boundaries, out of range and at infinities; other dtypes go through numpy."""
+    from fte.scene.render.cpu import RenderResult
+
+    rng = np.random.default_rng(12)
+    edges = ((np.arange(256) + 0.5) / 255).astype(np.float32)  # k + 0.5 steps: the rounding edges
+    vals = np.concatenate([rng.uniform(-0.5, 1.5, 3000).astype(np.float32), edges, np.nextafter(edges, 0),
+                           np.nextafter(edges, 2), np.float32([0, 1, -0.0, np.inf, -np.inf, 1e30, -1e30])])
+    vals = vals[: len(vals) // 3 * 3].reshape(-1, 1, 3)
+    z = np.zeros(vals.shape[:2], np.float32)
+    ref = (np.clip(vals, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(RenderResult(vals, z, z).rgb_uint8, ref)
+    v64 = vals.astype(np.float64)
+    np.testing.assert_array_equal(RenderResult(v64, z, z).rgb_uint8, (np.clip(v64, 0, 1) * 255 + 0.5).astype(np.uint8))
+    strided = np.asfortranarray(vals)
+    np.testing.assert_array_equal(RenderResult(strided, z, z).rgb_uint8, ref)
+
+
 def test_empty_scene_and_transparent():
     cam = camera()
     e = (np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 1, 3)))

@@ -132,6 +132,15 @@ NEAR_PLANE = 0.01
 FAR_PLANE = 1e10
 
 
+@njit(cache=True)
+def _to_uint8(rgb, out):
+    """``(clip(rgb, 0, 1) * 255 + 0.5).astype(uint8)`` in float32 as numpy does it, in one pass
+    (numpy's four passes and temporaries cost about as much as compositing a cached frame)."""
+    for i in range(rgb.shape[0]):
+        x = min(max(rgb[i], np.float32(0.0)), np.float32(1.0))
+        out[i] = np.uint8(x * np.float32(255.0) + np.float32(0.5))
+
+
 @dataclass(frozen=True, eq=False)
 class RenderResult:
     """One rendered view.
@@ -154,7 +163,12 @@ class RenderResult:
     @property
     def rgb_uint8(self) -> np.ndarray:
         """(H, W, 3) uint8: ``round(clip(rgb, 0, 1) * 255)``."""
-        return (np.clip(self.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        rgb = self.rgb
+        if isinstance(rgb, np.ndarray) and rgb.dtype == np.float32:
+            out = np.empty(rgb.shape, np.uint8)
+            _to_uint8(np.ascontiguousarray(rgb).reshape(-1), out.reshape(-1))
+            return out
+        return (np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
     @property
     def height(self) -> int:

@@ -19,6 +19,13 @@ for ``concat([static] + parts)``, bit for bit, doing less work:
   projected into one record buffer (same indices as the concatenated scene, so the same sort), with
   no concatenation of the scene and the projection's early frustum test.
 
+Both paths composite with their own tile kernel, :func:`_composite_tile_lanes`: the arithmetic of
+:func:`fte.scene.render.cpu._composite_tile` per pixel, in the same order, but with each
+Gaussian's pixels done by one branch-free loop over a channel-major tile state, which LLVM turns
+into vector instructions (the scalar loop's per-pixel branches cost more than its arithmetic). The
+images are the same bit for bit; :func:`fte.scene.render.cpu.render` keeps the scalar kernel, the
+reference the tests and ``benchmarks/bench_render_demo.py`` compare with.
+
 Part keys are any hashable values with "equal keys => identical Gaussians" (e.g. the bytes of the
 part's pose); the caller chooses them (:mod:`fte.scene.render.demos` uses object poses and the
 gripper's pose and opening).
