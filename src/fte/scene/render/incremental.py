@@ -184,6 +184,7 @@ class _StaticView:
     srec_all: np.ndarray  # (m_s + capacity, NREC) int32: static sorted records, then the parts'
     ts_s: np.ndarray
     lists_s: np.ndarray
+    zs_s: np.ndarray  # (len(lists_s),) float32: view depth of each list entry, for the merge
     rgb: np.ndarray
     alpha: np.ndarray
     depth: np.ndarray
@@ -195,12 +196,13 @@ class _StaticView:
 # kernels
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, changed, all_dirty):
+def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask, changed, all_dirty):
     """The tiles to composite again and their merged (depth, index) lists.
 
-    ``bits_d`` (m_d,) int64: the change bit of each depth-sorted part record. Returns the tiles'
-    bit masks this frame, the dirty tiles, and (tile_start (n_tiles + 1,), lists) over
-    ``srec`` (static records at 0..m_s, part records after), empty for clean tiles.
+    ``zs_s``: the view depth of each static list entry; ``bits_d``, ``z_d`` (m_d,): the change
+    bit and depth of each depth-sorted part record. Returns the tiles' bit masks this frame, the
+    dirty tiles, and (tile_start (n_tiles + 1,), lists) over the records (static at 0..m_s, the
+    parts' after), empty for clean tiles.
     """
     n_tiles = ts_s.shape[0] - 1
     cur = np.zeros(n_tiles, np.int64)
@@ -231,7 +233,7 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
             ja = lists_s[a]
             jb = lists_d[b] + m_s
             # ties: the static Gaussian comes first (it precedes the parts in the scene)
-            if srec[ja, _R_Z] <= srec[jb, _R_Z]:
+            if zs_s[a] <= z_d[jb - m_s]:
                 lists[o] = ja
                 a += 1
             else:
@@ -635,6 +637,7 @@ class IncrementalRenderer:
         ts_s, lists_s = _bin_tiles16(boxes, tiles_x, n_tiles)
         return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
                            srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
+                           zs_s=np.ascontiguousarray(sreci.view(np.float32)[lists_s, _R_Z]),
                            rgb=np.empty((height, width, 3), np.float32),
                            alpha=np.empty((height, width), np.float32),
                            depth=np.empty((height, width), np.float32))
@@ -661,8 +664,9 @@ class IncrementalRenderer:
                     changed |= np.int64(1) << min(i, _MAX_BITS)
         prev = view.mask if view.mask is not None else np.zeros(n_tiles, np.int64)
         srec_all = view.srec_all
-        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, ts_d, lists_d, bits[ids_d], srec_all.view(np.float32),
-                                                    m_s, prev, changed, first)
+        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, view.zs_s, ts_d, lists_d, bits[ids_d],
+                                                    np.ascontiguousarray(sreci_d.view(np.float32)[:, _R_Z]), m_s,
+                                                    prev, changed, first)
         if len(dirty):
             _composite_some(dirty, tile_start, lists, srec_all.view(np.float32), srec_all, width, height, tiles_x,
                             self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
