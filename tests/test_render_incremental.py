@@ -158,6 +158,22 @@ def test_bin_tiles16_equals_cpu_binning():
         assert w == 1 or m == 0 or ref[0][-1] > m  # boxes spanning several tiles
 
 
+def test_argsort_u32_equals_cpu_radix_sort():
+    """The one-thread sort gives cpu._radix_argsort_u32's (stable) permutation: ties, a constant
+    digit (skipped pass), the depths of a frame, empty."""
+    from fte.scene.render.cpu import _radix_argsort_u32
+    from fte.scene.render.incremental import _argsort_u32
+
+    rng = np.random.default_rng(4)
+    depths = rng.uniform(0.05, 8.0, 30000).astype(np.float32)
+    depths[::7] = depths[3]  # many ties
+    for keys in (depths.view(np.uint32), rng.integers(0, 2 ** 32, 5000, dtype=np.uint64).astype(np.uint32),
+                 (rng.integers(0, 50, 4000) << 11).astype(np.uint32), np.zeros(0, np.uint32)):
+        ref = _radix_argsort_u32(keys, 2, np.zeros(8, np.int64))
+        np.testing.assert_array_equal(_argsort_u32(keys), ref)
+        np.testing.assert_array_equal(ref, np.argsort(keys, kind="stable"))
+
+
 def test_block_culling_is_conservative():
     """Blocks the culling drops hold no Gaussian the projection would keep."""
     from fte.scene.render.cpu import _NREC, EPS2D, _preprocess

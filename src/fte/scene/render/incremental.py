@@ -80,7 +80,6 @@ from .cpu import (
     _gather_sorted,
     _power,
     _preprocess,
-    _radix_argsort_u32,
     _unpack_box,
 )
 
@@ -249,6 +248,39 @@ def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask,
             b += 1
             o += 1
     return cur, dirty[:nd], tile_start, lists
+
+
+@njit(cache=True)
+def _argsort_u32(keys):
+    """Stable argsort (int32) of uint32 ``keys`` (the permutation of
+    :func:`fte.scene.render.cpu._radix_argsort_u32`): LSD radix in one thread, three passes of
+    11, 11 and 10 bits, a pass skipped where every key has the same digit. For the few ten
+    thousand Gaussians of a frame the parallel sort's eight thread launches cost more than the
+    sorting."""
+    n = keys.shape[0]
+    k_a = keys.copy()
+    k_b = np.empty_like(keys)
+    i_a = np.arange(n).astype(np.int32)
+    i_b = np.empty(n, np.int32)
+    for p in range(3):
+        shift = np.uint32(11 * p)
+        mask = np.uint32(2047)
+        count = np.zeros(2049, np.int64)
+        for j in range(n):
+            count[((k_a[j] >> shift) & mask) + 1] += 1
+        if count.max() == n:
+            continue
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for j in range(n):
+            d = (k_a[j] >> shift) & mask
+            pos = count[d]
+            count[d] = pos + 1
+            k_b[pos] = k_a[j]
+            i_b[pos] = i_a[j]
+        k_a, k_b = k_b, k_a
+        i_a, i_b = i_b, i_a
+    return i_a
 
 
 @njit(cache=True)
@@ -556,7 +588,7 @@ class IncrementalRenderer:
         nt = numba.get_num_threads()
         self._project(arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr[0:1])
         ids = np.flatnonzero(valid).astype(np.int32)
-        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
         return ids[order], sreci, boxes
 
@@ -619,7 +651,7 @@ class IncrementalRenderer:
         self._project(arrays, viewmat, K, width, height, rec[n_s:], reci[n_s:], depth[n_s:], valid[n_s:],
                       ctr[13:14])
         ids = np.flatnonzero(valid).astype(np.int32)
-        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
         tile_start, lists = _bin_tiles16(boxes, tiles_x, n_tiles)
         rgb = np.empty((height, width, 3), np.float32)
