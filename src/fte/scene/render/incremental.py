@@ -51,14 +51,6 @@ from .cpu import (
     _NO_KEEP,
     _NO_MAP,
     _NREC,
-    _R_Z,
-    ALPHA_MIN,
-    EPS2D,
-    FAR_PLANE,
-    NEAR_PLANE,
-    TILE_SIZE,
-    RenderResult,
-    _bin_tiles,
     _POW_SAFE,
     _R_B,
     _R_BX,
@@ -74,8 +66,15 @@ from .cpu import (
     _R_R,
     _R_U,
     _R_V,
+    _R_Z,
     ALPHA_MAX,
+    ALPHA_MIN,
+    EPS2D,
+    FAR_PLANE,
+    NEAR_PLANE,
+    TILE_SIZE,
     T_MIN,
+    RenderResult,
     _fetch_add,
     _gather_sorted,
     _power,
@@ -665,7 +664,6 @@ class IncrementalRenderer:
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
         _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height)
-        ctr = np.zeros(2, np.int64)
         ts_s, lists_s = _bin_tiles16(boxes, tiles_x, n_tiles)
         return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
                            srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
