@@ -285,8 +285,8 @@ def _argsort_u32(keys):
 @njit(cache=True)
 def _bin_tiles16(boxes, tiles_x, n_tiles):
     """:func:`fte.scene.render.cpu._bin_tiles` for 16-pixel tiles (the same ``tile_start`` and
-    ``lists``), in one thread: tile indices by shifts instead of divisions by a run-time tile size,
-    which made the binning cost more than the projection it follows."""
+    ``lists``), in one thread, with tile indices by shifts instead of divisions by a run-time tile
+    size (about half the cost)."""
     m = boxes.shape[0]
     tile_start = np.zeros(n_tiles + 1, np.int64)
     for j in range(m):
