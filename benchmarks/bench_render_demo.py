@@ -5,7 +5,7 @@ camera at the dataset rate) with ``DemoRenderer(..., incremental=False)`` (every
 ``render(concat(scene + moved parts))``, as before) and with the default incremental path
 (fte.scene.render.incremental), in the same process, alternating, and prints the median
 ``time.process_time()`` (CPU-seconds of all threads) per demo, the ratio, the per-camera split of
-the incremental path, and whether the images are identical.
+the incremental path (medians), and whether the images are identical.
 
     python benchmarks/bench_render_demo.py [--example push-pick-place] [--repeats 3]
 """
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     warm = slice(0, 2)
     for r in (full, demo_renderer(cfg, scene, "cpu")):  # compile / warm up
         r.render_episode(pr[warm], qr[warm], gr[warm], {k: v[warm] for k, v in traj.items()}, **kw)
-    t_full, t_inc, same = [], [], True
+    t_full, t_inc, splits, same = [], [], [], True
     for _ in range(args.repeats):
         t0 = time.process_time()
         a = full.render_episode(pr, qr, gr, traj, **kw)
@@ -63,14 +63,16 @@ def main(argv=None) -> int:
         t0 = time.process_time()
         b = inc.render_episode(pr, qr, gr, traj, **kw)
         t_inc.append(time.process_time() - t0)
+        splits.append([split.get(c, 0.0) for c in range(len(cfg.cameras))] + [t_inc[-1] - sum(split.values())])
         same &= all(np.array_equal(a[c], b[c]) for c in a)
     mf, mi = statistics.median(t_full), statistics.median(t_inc)
     print(f"  full render      {mf:7.2f} CPU-s per demo  (runs {', '.join(f'{t:.2f}' for t in t_full)})")
     print(f"  incremental      {mi:7.2f} CPU-s per demo  (runs {', '.join(f'{t:.2f}' for t in t_inc)})")
     print(f"  ratio            {mf / mi:7.2f}x fewer CPU-seconds; images identical: {same}")
     names = [c.name for c in cfg.cameras]
-    print("  incremental split (last run): " + ", ".join(f"{names[c]} {t:.2f} CPU-s" for c, t in sorted(split.items()))
-          + f", rest (parts, uint8, episode) {t_inc[-1] - sum(split.values()):.2f} CPU-s")
+    med = np.median(np.array(splits), axis=0)
+    print("  incremental split (medians): " + ", ".join(f"{nm} {t:.2f} CPU-s" for nm, t in zip(names, med))
+          + f", rest (parts, uint8, episode) {med[-1]:.2f} CPU-s")
     return 0 if same else 1
 
 
