@@ -96,6 +96,84 @@ def test_incremental_equals_full_render_static_and_moving_cameras(antialiased):
         assert ref.alpha.max() > 0.5
 
 
+def _gaussians(scene):
+    return scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh
+
+
+def test_lane_compositor_equals_scalar_compositor():
+    """The incremental renderer's vectorised tile compositor gives the scalar one's pixels bit for
+    bit where its special cases are: pixels that stop (T < 1e-4) part-way, long tilted needles whose
+    box corners underflow exp (the per-pixel exp path), boxes one pixel wide or high, and tiles cut
+    by the image edge. The reference is ``render()``, whose compositor is the scalar loop."""
+    rng = np.random.default_rng(11)
+    cam = Camera.look_at((0.3, -0.2, -2.5), (0, 0, 0), up=(0, -1, 0), width=56, height=40, fov_y=np.deg2rad(40))
+    # dense opaque layers: most pixels stop
+    dense = _random(rng, 300, (0, 0, 0), 0.8, scale=(0.05, 0.4))
+    dense = GaussianScene(dense.means, dense.quats_wxyz, dense.scales, rng.uniform(0.9, 1.0, 300).astype(np.float32),
+                          dense.sh)
+    # needles, 6-sigma length 70-220 px in the 160 x 112 image and sub-pixel thick, at many angles (their
+    # box corners are far below exp's range)
+    n = 40
+    ang = rng.uniform(0, np.pi, n)
+    q = np.c_[np.cos(ang / 2), np.zeros(n), np.zeros(n), np.sin(ang / 2)]  # about the view axis (z)
+    needles = GaussianScene(means=np.c_[rng.uniform(-0.6, 0.6, (n, 2)), np.full(n, 0.0)].astype(np.float32),
+                            quats_wxyz=q.astype(np.float32),
+                            scales=np.c_[rng.uniform(0.2, 0.6, n), np.full((n, 2), 1e-5)].astype(np.float32),
+                            opacities=rng.uniform(0.5, 1.0, n).astype(np.float32),
+                            sh=rng.normal(0, 0.5, (n, 1, 3)).astype(np.float32))
+    # tiny Gaussians: boxes of one or two pixels
+    tiny = _random(rng, 400, (0, 0, 0), 0.7, scale=(1e-4, 2e-3), degree=0)
+    for scene, sizes in ((dense, [(56, 40), (17, 33)]), (needles, [(56, 40), (160, 112)]),
+                         (tiny, [(56, 40), (1, 1), (31, 16)])):
+        inc = IncrementalRenderer(scene, background=(0.2, 0.3, 0.4))
+        for w, h in sizes:
+            k = cam.K.copy()
+            k[0, 2], k[1, 2] = w / 2 + 0.37, h / 2 - 0.21
+            ours = inc.render("c", cam.viewmat, k, w, h, reuse=False)
+            ref = render(*_gaussians(scene), cam.viewmat, k, w, h, background=(0.2, 0.3, 0.4))
+            for a, b in ((ours.rgb, ref.rgb), (ours.alpha, ref.alpha), (ours.depth, ref.depth)):
+                np.testing.assert_array_equal(a, b, err_msg=f"{w}x{h}")
+            assert ref.alpha.max() > 0.1
+    assert (ref.alpha > 0).mean() > 0.01  # the tiny Gaussians are drawn
+    dense_ref = render(*_gaussians(dense), cam.viewmat, cam.K, 56, 40)
+    assert (dense_ref.alpha > 0.9998).mean() > 0.3  # many pixels stopped
+
+
+def test_bin_tiles16_equals_cpu_binning():
+    """The incremental renderer's binning gives cpu._bin_tiles' per-tile lists (same order)."""
+    from fte.scene.render.cpu import _bin_tiles
+    from fte.scene.render.incremental import _bin_tiles16
+
+    rng = np.random.default_rng(3)
+    for w, h, m in ((320, 240, 5000), (17, 33, 300), (1, 1, 5), (100, 60, 0)):
+        x0, y0 = rng.integers(0, w, m), rng.integers(0, h, m)
+        x1 = np.minimum(x0 + rng.geometric(0.1, m) - 1, w - 1)
+        y1 = np.minimum(y0 + rng.geometric(0.1, m) - 1, h - 1)
+        boxes = np.c_[x0 | (x1 << 16), y0 | (y1 << 16)].astype(np.int32)
+        tx, n_tiles = (w + 15) // 16, ((w + 15) // 16) * ((h + 15) // 16)
+        ref = _bin_tiles(boxes, tx, n_tiles, 16, 2, np.zeros(2, np.int64))
+        ours = _bin_tiles16(boxes, tx, n_tiles)
+        np.testing.assert_array_equal(ours[0], ref[0])
+        np.testing.assert_array_equal(ours[1], ref[1])
+        assert w == 1 or m == 0 or ref[0][-1] > m  # boxes spanning several tiles
+
+
+def test_argsort_u32_equals_cpu_radix_sort():
+    """The one-thread sort gives cpu._radix_argsort_u32's (stable) permutation: ties, a constant
+    digit (skipped pass), the depths of a frame, empty."""
+    from fte.scene.render.cpu import _radix_argsort_u32
+    from fte.scene.render.incremental import _argsort_u32
+
+    rng = np.random.default_rng(4)
+    depths = rng.uniform(0.05, 8.0, 30000).astype(np.float32)
+    depths[::7] = depths[3]  # many ties
+    for keys in (depths.view(np.uint32), rng.integers(0, 2 ** 32, 5000, dtype=np.uint64).astype(np.uint32),
+                 (rng.integers(0, 50, 4000) << 11).astype(np.uint32), np.zeros(0, np.uint32)):
+        ref = _radix_argsort_u32(keys, 2, np.zeros(8, np.int64))
+        np.testing.assert_array_equal(_argsort_u32(keys), ref)
+        np.testing.assert_array_equal(ref, np.argsort(keys, kind="stable"))
+
+
 def test_block_culling_is_conservative():
     """Blocks the culling drops hold no Gaussian the projection would keep."""
     from fte.scene.render.cpu import _NREC, EPS2D, _preprocess

@@ -19,6 +19,13 @@ for ``concat([static] + parts)``, bit for bit, doing less work:
   projected into one record buffer (same indices as the concatenated scene, so the same sort), with
   no concatenation of the scene and the projection's early frustum test.
 
+Both paths composite with their own tile kernel, :func:`_composite_tile_lanes`: the arithmetic of
+:func:`fte.scene.render.cpu._composite_tile` per pixel, in the same order, but with each
+Gaussian's pixels done by one branch-free loop over a channel-major tile state, which LLVM turns
+into vector instructions (the scalar loop's per-pixel branches cost more than its arithmetic). The
+images are the same bit for bit; :func:`fte.scene.render.cpu.render` keeps the scalar kernel, the
+reference the tests and ``benchmarks/bench_render_demo.py`` compare with.
+
 Part keys are any hashable values with "equal keys => identical Gaussians" (e.g. the bytes of the
 part's pose); the caller chooses them (:mod:`fte.scene.render.demos` uses object poses and the
 gripper's pose and opening).
@@ -26,6 +33,7 @@ gripper's pose and opening).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
@@ -43,20 +51,35 @@ from .cpu import (
     _NO_KEEP,
     _NO_MAP,
     _NREC,
+    _POW_SAFE,
+    _R_B,
+    _R_BX,
+    _R_BY,
+    _R_CA,
+    _R_CB,
+    _R_CC,
+    _R_G,
+    _R_OP,
+    _R_QX,
+    _R_QXY,
+    _R_QY,
+    _R_R,
+    _R_U,
+    _R_V,
     _R_Z,
+    ALPHA_MAX,
     ALPHA_MIN,
     EPS2D,
     FAR_PLANE,
     NEAR_PLANE,
     TILE_SIZE,
+    T_MIN,
     RenderResult,
-    _bin_tiles,
-    _composite,
-    _composite_tile,
     _fetch_add,
     _gather_sorted,
+    _power,
     _preprocess,
-    _radix_argsort_u32,
+    _unpack_box,
 )
 
 __all__ = ["Part", "IncrementalRenderer"]
@@ -159,6 +182,7 @@ class _StaticView:
     srec_all: np.ndarray  # (m_s + capacity, NREC) int32: static sorted records, then the parts'
     ts_s: np.ndarray
     lists_s: np.ndarray
+    zs_s: np.ndarray  # (len(lists_s),) float32: view depth of each list entry, for the merge
     rgb: np.ndarray
     alpha: np.ndarray
     depth: np.ndarray
@@ -170,12 +194,13 @@ class _StaticView:
 # kernels
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, changed, all_dirty):
+def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask, changed, all_dirty):
     """The tiles to composite again and their merged (depth, index) lists.
 
-    ``bits_d`` (m_d,) int64: the change bit of each depth-sorted part record. Returns the tiles'
-    bit masks this frame, the dirty tiles, and (tile_start (n_tiles + 1,), lists) over
-    ``srec`` (static records at 0..m_s, part records after), empty for clean tiles.
+    ``zs_s``: the view depth of each static list entry; ``bits_d``, ``z_d`` (m_d,): the change
+    bit and depth of each depth-sorted part record. Returns the tiles' bit masks this frame, the
+    dirty tiles, and (tile_start (n_tiles + 1,), lists) over the records (static at 0..m_s, the
+    parts' after), empty for clean tiles.
     """
     n_tiles = ts_s.shape[0] - 1
     cur = np.zeros(n_tiles, np.int64)
@@ -206,7 +231,7 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
             ja = lists_s[a]
             jb = lists_d[b] + m_s
             # ties: the static Gaussian comes first (it precedes the parts in the scene)
-            if srec[ja, _R_Z] <= srec[jb, _R_Z]:
+            if zs_s[a] <= z_d[jb - m_s]:
                 lists[o] = ja
                 a += 1
             else:
@@ -224,10 +249,228 @@ def _plan_tiles(ts_s, lists_s, ts_d, lists_d, bits_d, srec, m_s, prev_mask, chan
     return cur, dirty[:nd], tile_start, lists
 
 
+@njit(cache=True)
+def _argsort_u32(keys):
+    """Stable argsort (int32) of uint32 ``keys`` (the permutation of
+    :func:`fte.scene.render.cpu._radix_argsort_u32`): LSD radix in one thread, three passes of
+    11, 11 and 10 bits, a pass skipped where every key has the same digit. For the few ten
+    thousand Gaussians of a frame the parallel sort's eight thread launches cost more than the
+    sorting."""
+    n = keys.shape[0]
+    k_a = keys.copy()
+    k_b = np.empty_like(keys)
+    i_a = np.arange(n).astype(np.int32)
+    i_b = np.empty(n, np.int32)
+    for p in range(3):
+        shift = np.uint32(11 * p)
+        mask = np.uint32(2047)
+        count = np.zeros(2049, np.int64)
+        for j in range(n):
+            count[((k_a[j] >> shift) & mask) + 1] += 1
+        if count.max() == n:
+            continue
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for j in range(n):
+            d = (k_a[j] >> shift) & mask
+            pos = count[d]
+            count[d] = pos + 1
+            k_b[pos] = k_a[j]
+            i_b[pos] = i_a[j]
+        k_a, k_b = k_b, k_a
+        i_a, i_b = i_b, i_a
+    return i_a
+
+
+@njit(cache=True)
+def _bin_tiles16(boxes, tiles_x, n_tiles):
+    """:func:`fte.scene.render.cpu._bin_tiles` for 16-pixel tiles (the same ``tile_start`` and
+    ``lists``), in one thread, with tile indices by shifts instead of divisions by a run-time tile
+    size (about half the cost)."""
+    m = boxes.shape[0]
+    tile_start = np.zeros(n_tiles + 1, np.int64)
+    for j in range(m):
+        bx, by = boxes[j, 0], boxes[j, 1]
+        tx0, tx1 = (bx & 0xFFFF) >> 4, bx >> 20
+        for ty in range((by & 0xFFFF) >> 4, (by >> 20) + 1):
+            for t in range(ty * tiles_x + tx0, ty * tiles_x + tx1 + 1):
+                tile_start[t + 1] += 1
+    for t in range(n_tiles):
+        tile_start[t + 1] += tile_start[t]
+    fill = tile_start[:-1].copy()
+    lists = np.empty(tile_start[n_tiles], np.int32)
+    for j in range(m):
+        bx, by = boxes[j, 0], boxes[j, 1]
+        tx0, tx1 = (bx & 0xFFFF) >> 4, bx >> 20
+        for ty in range((by & 0xFFFF) >> 4, (by >> 20) + 1):
+            for t in range(ty * tiles_x + tx0, ty * tiles_x + tx1 + 1):
+                lists[fill[t]] = j
+                fill[t] += 1
+    return tile_start, lists
+
+
+# A tile's compositing state, channel after channel, each channel the tile's 256 pixels row-major:
+# transmittance, r, g, b, depth sum, the Gaussian factor exp(power) of the Gaussian being added,
+# and a live flag (1 while the pixel composites; 0 once stopped, and for pixels off the image).
+# A Gaussian's rows are then one contiguous range of every channel, at fixed distances from one
+# another, which LLVM vectorises without alias checks.
+_L = TILE_SIZE
+_P = _L * _L
+_S_T, _S_R, _S_G, _S_B, _S_Z, _S_E, _S_V = (c * _P for c in range(7))
+if _L != 16:  # live rows are int64 bit sets, lanes are found as q & 15
+    raise ImportError("incremental compositor expects 16-pixel tiles")
+
+
+@njit(cache=True, inline="always")
+def _add_gaussian(st, q0, q1, lx0, lx1, op, cr, cg, cb, z):
+    """Add one Gaussian to the tile pixels ``q0 .. q1 - 1`` (row-major, a multiple of 4 long)
+    that lie in its columns ``lx0 .. lx1`` and are live; the Gaussian factor is in ``_S_E``.
+
+    Per pixel this is exactly the scalar compositor's arithmetic
+    (:func:`fte.scene.render.cpu._composite_tile`), written without branches (other pixels keep
+    their state), so it runs as vector instructions. Returns how many pixels stopped
+    (``T (1 - alpha) < T_MIN``: not added, done).
+    """
+    nstop = 0
+    span = lx1 - lx0
+    sq = st[q0:]
+    for i in range(q1 - q0):
+        alpha = min(ALPHA_MAX, op * sq[_S_E + i])
+        t_old = sq[_S_T + i]
+        t_new = t_old * (1.0 - alpha)
+        d = ((q0 + i) & (_L - 1)) - lx0
+        hit = (d >= 0) & (d <= span) & (sq[_S_V + i] != 0.0) & (alpha >= ALPHA_MIN)
+        add = hit & (t_new >= T_MIN)
+        stop = hit & (t_new < T_MIN)
+        nstop += np.int64(stop)
+        w = alpha * t_old
+        r0 = sq[_S_R + i]
+        g0 = sq[_S_G + i]
+        b0 = sq[_S_B + i]
+        z0 = sq[_S_Z + i]
+        v0 = sq[_S_V + i]
+        sq[_S_R + i] = r0 + w * cr if add else r0
+        sq[_S_G + i] = g0 + w * cg if add else g0
+        sq[_S_B + i] = b0 + w * cb if add else b0
+        sq[_S_Z + i] = z0 + w * z if add else z0
+        sq[_S_T + i] = t_new if add else t_old
+        sq[_S_V + i] = 0.0 if stop else v0
+    return nstop
+
+
+@njit(cache=True)
+def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
+                          out_rgb, out_alpha, out_depth):
+    """:func:`fte.scene.render.cpu._composite_tile`, bit for bit, with the per-pixel work of each
+    Gaussian done by :func:`_add_gaussian` (vectorised) instead of a branchy scalar loop.
+
+    The Gaussian factors of a row are formed by the same recurrence, in the same order, from the
+    same starting values (the first row with a live pixel in the box, as there), so every pixel
+    sees the same numbers; pixels of the box's rows outside its columns, or already stopped, are
+    computed and thrown away instead of skipped.
+    """
+    ty, tx = t // tiles_x, t % tiles_x
+    x0, y0 = tx * _L, ty * _L
+    x1, y1 = min(x0 + _L, width), min(y0 + _L, height)
+    tw, th = x1 - x0, y1 - y0
+    st = np.zeros(7 * _P)
+    st[_S_T:_S_T + _P] = 1.0
+    for r in range(th):
+        st[_S_V + r * _L:_S_V + r * _L + tw] = 1.0
+    # bit (x - x0) of live[row] is set while that pixel is still compositing
+    live = np.full(th, (np.int64(1) << tw) - 1)
+    remaining = tw * th
+    for k in range(tile_start[t], tile_start[t + 1]):
+        j = lists[k]
+        bx0, bx1, by0, by1 = _unpack_box(sreci[j, _R_BX], sreci[j, _R_BY])
+        gy0, gy1 = max(by0, y0), min(by1, y1 - 1)
+        gx0, gx1 = max(bx0, x0), min(bx1, x1 - 1)
+        if gx0 > gx1 or gy0 > gy1:
+            continue
+        lx0, lx1 = gx0 - x0, gx1 - x0
+        boxspan = ((np.int64(1) << (lx1 - lx0 + 1)) - 1) << lx0
+        while gy0 <= gy1 and (live[gy0 - y0] & boxspan) == 0:
+            gy0 += 1
+        if gy0 > gy1:
+            continue
+        while (live[gy1 - y0] & boxspan) == 0:
+            gy1 -= 1
+        u = np.float64(srec[j, _R_U])
+        v = np.float64(srec[j, _R_V])
+        ca = np.float64(srec[j, _R_CA])
+        cb = np.float64(srec[j, _R_CB])
+        cc = np.float64(srec[j, _R_CC])
+        op = np.float64(srec[j, _R_OP])
+        dx0 = gx0 + 0.5 - u
+        dy0 = gy0 + 0.5 - v
+        dx1 = gx1 + 0.5 - u
+        dy1 = gy1 + 0.5 - v
+        pmin = min(min(_power(dx0, dy0, ca, cb, cc), _power(dx1, dy0, ca, cb, cc)),
+                   min(_power(dx0, dy1, ca, cb, cc), _power(dx1, dy1, ca, cb, cc)))
+        if pmin < -_POW_SAFE:  # exp per pixel (see cpu._composite_tile)
+            for py in range(gy0, gy1 + 1):
+                dy = py + 0.5 - v
+                b = _S_E + (py - y0) * _L
+                for lx in range(lx0, lx1 + 1):
+                    st[b + lx] = math.exp(_power(x0 + lx + 0.5 - u, dy, ca, cb, cc))
+        else:
+            e_row = math.exp(-0.5 * (ca * dx0 * dx0 + cc * dy0 * dy0) - cb * dx0 * dy0)
+            # the steps along a row and down a column (not needed, so not formed, for a box one
+            # pixel wide or one row high: the values used are the same)
+            s_row = math.exp(-ca * (dx0 + 0.5) - cb * dy0) if lx1 > lx0 else 1.0
+            s_col = math.exp(-cc * (dy0 + 0.5) - cb * dx0) if gy1 > gy0 else 1.0
+            qx = np.float64(srec[j, _R_QX])
+            qy = np.float64(srec[j, _R_QY])
+            qxy = np.float64(srec[j, _R_QXY])
+            for py in range(gy0, gy1 + 1):
+                if (live[py - y0] & boxspan) != 0:
+                    e = e_row
+                    s = s_row
+                    b = _S_E + (py - y0) * _L
+                    for lx in range(lx0, lx1 + 1):
+                        st[b + lx] = e
+                        e *= s
+                        s *= qx
+                e_row *= s_col
+                s_col *= qy
+                s_row *= qxy
+        cr, cg, cbl, z = (np.float64(srec[j, _R_R]), np.float64(srec[j, _R_G]), np.float64(srec[j, _R_B]),
+                          np.float64(srec[j, _R_Z]))
+        # the box's columns rounded out to whole groups of 4 pixels (rows are 16 long): row by row
+        # if that is narrower than a row, else the box's rows in one run
+        a0, a1 = lx0 & ~3, (lx1 + 4) & ~3
+        if a1 - a0 < _L and gy1 > gy0:
+            nstop = 0
+            for r in range(gy0 - y0, gy1 - y0 + 1):
+                nstop += _add_gaussian(st, r * _L + a0, r * _L + a1, lx0, lx1, op, cr, cg, cbl, z)
+        else:
+            nstop = _add_gaussian(st, (gy0 - y0) * _L + a0, (gy1 - y0) * _L + a1, lx0, lx1, op, cr, cg, cbl, z)
+        if nstop != 0:
+            remaining -= nstop
+            for r in range(gy0 - y0, gy1 - y0 + 1):
+                lv = np.int64(0)
+                for lx in range(tw):
+                    lv |= np.int64(st[_S_V + r * _L + lx] != 0.0) << lx
+                live[r] = lv
+            if remaining == 0:
+                break
+    for py in range(y0, y1):
+        for px in range(x0, x1):
+            p = (py - y0) * _L + (px - x0)
+            tt = st[_S_T + p]
+            a = 1.0 - tt
+            out_rgb[py, px, 0] = st[_S_R + p] + tt * bg[0]
+            out_rgb[py, px, 1] = st[_S_G + p] + tt * bg[1]
+            out_rgb[py, px, 2] = st[_S_B + p] + tt * bg[2]
+            out_alpha[py, px] = a
+            out_depth[py, px] = st[_S_Z + p] / a if a > 0.0 else 0.0
+
+
 @njit(cache=True, parallel=True)
-def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, tile, bg,
+def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
                     out_rgb, out_alpha, out_depth, nthreads, ctr):
-    """:func:`fte.scene.render.cpu._composite` over the listed tiles only."""
+    """:func:`fte.scene.render.cpu._composite` (same pixels, bit for bit) over the listed tiles,
+    by :func:`_composite_tile_lanes`."""
     n = tiles.shape[0]
     cost = np.empty(n, np.int64)
     for i in range(n):
@@ -239,8 +482,8 @@ def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_
             i = _fetch_add(ctr, 0, 1)
             if i >= n:
                 break
-            _composite_tile(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
-                            tile, bg, out_rgb, out_alpha, out_depth)
+            _composite_tile_lanes(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
+                                  bg, out_rgb, out_alpha, out_depth)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -344,7 +587,7 @@ class IncrementalRenderer:
         nt = numba.get_num_threads()
         self._project(arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr[0:1])
         ids = np.flatnonzero(valid).astype(np.int32)
-        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
         return ids[order], sreci, boxes
 
@@ -407,24 +650,24 @@ class IncrementalRenderer:
         self._project(arrays, viewmat, K, width, height, rec[n_s:], reci[n_s:], depth[n_s:], valid[n_s:],
                       ctr[13:14])
         ids = np.flatnonzero(valid).astype(np.int32)
-        order = _radix_argsort_u32(depth[ids].view(np.uint32), nt, ctr[1:9])
+        order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
-        tile_start, lists = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, nt, ctr[10:12])
+        tile_start, lists = _bin_tiles16(boxes, tiles_x, n_tiles)
         rgb = np.empty((height, width, 3), np.float32)
         alpha = np.empty((height, width), np.float32)
         dimg = np.empty((height, width), np.float32)
-        _composite(tile_start, lists, sreci.view(np.float32), sreci, width, height, tiles_x, n_tiles, TILE_SIZE,
-                   self.background, rgb, alpha, dimg, nt, ctr[12:13])
+        _composite_some(np.arange(n_tiles), tile_start, lists, sreci.view(np.float32), sreci, width, height,
+                        tiles_x, self.background, rgb, alpha, dimg, nt, ctr[12:13])
         return RenderResult(rgb=rgb, alpha=alpha, depth=dimg)
 
     def _static_view(self, viewmat, K, width, height) -> _StaticView:
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
         _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height)
-        ctr = np.zeros(2, np.int64)
-        ts_s, lists_s = _bin_tiles(boxes, tiles_x, n_tiles, TILE_SIZE, numba.get_num_threads(), ctr)
+        ts_s, lists_s = _bin_tiles16(boxes, tiles_x, n_tiles)
         return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
                            srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
+                           zs_s=np.ascontiguousarray(sreci.view(np.float32)[lists_s, _R_Z]),
                            rgb=np.empty((height, width, 3), np.float32),
                            alpha=np.empty((height, width), np.float32),
                            depth=np.empty((height, width), np.float32))
@@ -442,7 +685,7 @@ class IncrementalRenderer:
             view.srec_all = grown
         view.srec_all[m_s:m_s + m_d] = sreci_d
         ctr = np.zeros(4, np.int64)
-        ts_d, lists_d = _bin_tiles(boxes_d, tiles_x, n_tiles, TILE_SIZE, nt, ctr[0:2])
+        ts_d, lists_d = _bin_tiles16(boxes_d, tiles_x, n_tiles)
         first = view.keys is None or len(view.keys) != len(keys)
         changed = np.int64(0)
         if not first:
@@ -451,11 +694,12 @@ class IncrementalRenderer:
                     changed |= np.int64(1) << min(i, _MAX_BITS)
         prev = view.mask if view.mask is not None else np.zeros(n_tiles, np.int64)
         srec_all = view.srec_all
-        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, ts_d, lists_d, bits[ids_d], srec_all.view(np.float32),
-                                                    m_s, prev, changed, first)
+        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, view.zs_s, ts_d, lists_d, bits[ids_d],
+                                                    np.ascontiguousarray(sreci_d.view(np.float32)[:, _R_Z]), m_s,
+                                                    prev, changed, first)
         if len(dirty):
             _composite_some(dirty, tile_start, lists, srec_all.view(np.float32), srec_all, width, height, tiles_x,
-                            TILE_SIZE, self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
+                            self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
         view.keys, view.mask = keys, cur
         self.last_dirty = len(dirty) / n_tiles  # share of tiles composited (diagnostics)
         return RenderResult(rgb=view.rgb.copy(), alpha=view.alpha.copy(), depth=view.depth.copy())
