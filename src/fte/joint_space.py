@@ -10,8 +10,11 @@ For a :class:`~fte.methods.SynthResult` and a loaded :class:`~fte.robot.Robot`:
 2. **IK** of every demo (:func:`fte.robot.solve_ik`, warm-started sample to sample from that
    start), **feasibility** (:func:`fte.robot.check_feasibility`: IK failure, joint limits, speed,
    acceleration) and, with a scene, **arm collisions** (:func:`fte.robot.arm_collisions`) against
-   the same obstacle field, per-segment exclusions and per-demo object poses as the end
-   effector's collision metric (:func:`fte.plan.avoid_context`).
+   the same layers, per-segment exclusions and per-demo object poses as the end effector's
+   collision metric (:func:`fte.plan.avoid_context`), but not the same inflation: the end
+   effector's field is inflated by ``avoid.ee_radius_m`` because it is queried at the gripper's
+   centre, the arm's points lie on its surface, so their field (:func:`arm_obstacle_field`, built
+   once per run) is inflated only by ``robot.collision_margin_m``.
 3. **Redraws.** With ``robot.reject_infeasible``, a demo that is infeasible (or, with
    ``robot.reject_arm_collisions``, whose arm collides) is synthesized again from the next block
    of its own generator stream (attempt ``r`` of demo ``i`` depends only on ``(seed, i, r)``,
@@ -49,7 +52,7 @@ from .robot import (
 from .robot.ik import arm_q_of_demo
 
 __all__ = ["JointCheck", "JointSpaceResult", "start_configuration", "check_expert", "check_batch",
-           "joint_space", "ARM_COLLISION"]
+           "joint_space", "arm_obstacle_field", "ARM_COLLISION"]
 
 #: The rejection reason of a demo whose arm collides (besides :data:`fte.robot.REASONS`).
 ARM_COLLISION = "arm_collision"
@@ -158,9 +161,29 @@ def check_expert(robot: Robot, expert, q0: np.ndarray) -> IKResult:
     return ik
 
 
+def arm_obstacle_field(scene, plan: TaskPlan, margin_m: float):
+    """The obstacle field of the arm's surface points: the scene's layers, inflated by ``margin_m``.
+
+    Built like the end effector's (:func:`fte.scene.layers.task_density_field`, clusters of
+    ``plan.avoid.obstacle_voxel_m``, the default opacity floor and cutoff) but with
+    ``ee_radius_m=margin_m``: a surface point collides where it is within about the margin of an
+    obstacle's splats, not within the gripper's radius. Same layer names, so the per-segment
+    exclusions of :func:`fte.plan.segment_obstacles` apply unchanged.
+    """
+    from .scene.layers import TaskScene, task_density_field
+
+    field = task_density_field(scene.objects, scene.fixtures, ee_radius_m=float(margin_m),
+                               voxel_m=plan.avoid.obstacle_voxel_m)
+    return TaskScene(objects=scene.objects, field=field, fixtures=scene.fixtures)
+
+
 def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: TaskPlan, model, scene=None, *,
-                reject_arm_collisions: bool = False) -> JointCheck:
-    """IK, feasibility and (with a scene) arm collisions of every demo of ``res``."""
+                reject_arm_collisions: bool = False, arm_scene=None) -> JointCheck:
+    """IK, feasibility and (with a scene) arm collisions of every demo of ``res``.
+
+    ``arm_scene`` is the scene whose field the arm is checked against (:func:`arm_obstacle_field`;
+    default: built here from ``scene`` with ``robot.options.collision_margin_m``).
+    """
     b = res.batch
     ik = solve_ik(robot, b.pos, b.quat_xyzw, q0, b.gripper)
     feas = check_feasibility(robot, ik, b.t)
@@ -169,7 +192,9 @@ def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: Ta
     if scene is not None and points is not None:
         from .robot import arm_collisions
 
-        ctx = avoid_context(plan, model, scene, res.object_poses, enabled=True)
+        if arm_scene is None:
+            arm_scene = arm_obstacle_field(scene, plan, robot.options.collision_margin_m)
+        ctx = avoid_context(plan, model, arm_scene, res.object_poses, enabled=True)
         arm = arm_collisions(robot, points, ik.q, b.gripper, ctx, b.bounds)
         if reject_arm_collisions:
             rejected = rejected | arm.collided
@@ -306,9 +331,11 @@ def joint_space(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, *
     q0, q0_src = start_configuration(robot, expert)
     ik_e = check_expert(robot, expert, q0)
     points = collision_points(robot, o.collision_points) if scene is not None else None
+    arm_scene = arm_obstacle_field(scene, plan, o.collision_margin_m) if scene is not None else None
     reject = bool(o.reject_infeasible) and not keep_infeasible
     t0 = time.perf_counter()
-    check = check_batch(robot, points, res, q0, plan, model, scene, reject_arm_collisions=o.reject_arm_collisions)
+    check = check_batch(robot, points, res, q0, plan, model, scene, reject_arm_collisions=o.reject_arm_collisions,
+                        arm_scene=arm_scene)
     before = _summary(check, res)
     attempts = np.zeros(res.batch.n, np.int64)
     redraws = 0
@@ -322,7 +349,8 @@ def joint_space(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, *
             sub = synthesize_method(method, model, plan, seed=seed, scene=scene, batch_size=batch_size,
                                     planner_obstacles=planner_obstacles,
                                     index=res.perturbations.index[idx], attempt=r)
-            sc = check_batch(robot, points, sub, q0, plan, model, scene, reject_arm_collisions=o.reject_arm_collisions)
+            sc = check_batch(robot, points, sub, q0, plan, model, scene, reject_arm_collisions=o.reject_arm_collisions,
+                        arm_scene=arm_scene)
             res = _splice(res, idx, sub)
             check = _splice_check(check, idx, sc)
             attempts[idx] = r
@@ -354,7 +382,7 @@ def joint_space(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, *
         "expert_ik": {"samples": int(ik_e.success.size), "max_pos_err_m": float(ik_e.pos_err_m.max()),
                       "max_rot_err_deg": float(np.rad2deg(ik_e.rot_err_rad.max()))},
         "reject_infeasible": reject, "reject_arm_collisions": bool(o.reject_arm_collisions),
-        "max_redraws": int(o.max_redraws),
+        "max_redraws": int(o.max_redraws), "collision_margin_m": float(o.collision_margin_m),
         "redraws": {"total": int(redraws), "demos_redrawn": int((attempts > 0).sum()),
                     "max_per_demo": int(attempts.max()) if len(attempts) else 0},
         "dropped": {"count": int(len(dropped)), "indices": dropped.tolist()},

@@ -109,6 +109,11 @@ class RobotOptions:
         Also redraw a demo whose arm (not only the end effector) meets an obstacle.
     collision_points : int
         Points sampled on the collision meshes for the arm collision check.
+    collision_margin_m : float
+        Inflation of the obstacle field the arm's surface points are checked against, m. The end
+        effector's field is inflated by ``avoid.ee_radius_m`` because it is queried at the
+        gripper's centre; points *on* the arm's surface need only a small safety margin
+        (:mod:`fte.joint_space` builds that field once per run from the same layers).
     """
 
     urdf: Annotated[str, Field(min_length=1)]
@@ -130,6 +135,7 @@ class RobotOptions:
     max_redraws: Annotated[int, Field(ge=0, le=1000)] = 10
     reject_arm_collisions: bool = False
     collision_points: Annotated[int, Field(ge=1, le=100_000)] = 512
+    collision_margin_m: Annotated[float, Field(ge=0, le=0.2)] = 0.005
 
     @field_validator("gripper_joints", mode="before")
     @classmethod
