@@ -114,3 +114,57 @@ def test_arm_collisions_match_the_density_field_and_see_the_elbow(spot):
     # the generic callable path gives the same numbers for a segment without exclusions
     alt = arm_collisions_from_density(P[:, :5], lambda p: field.density(p, poses={"box": poses}), 0.3, cp)
     np.testing.assert_allclose(alt.rho, res.rho[:, :5], rtol=1e-12, atol=1e-14)
+
+
+def _box_scene(centre, size=0.08):
+    from fte.scene.objects import ObjectScene
+    from fte.scene.procedural import box_gaussians
+
+    g = box_gaussians((size, size, size), seed=0)
+    g = type(g)(**{**{f: getattr(g, f) for f in g.__dataclass_fields__}, "means": (g.means + np.asarray(centre)).astype(g.means.dtype)})
+    return ObjectScene(g, ())
+
+
+def test_arm_field_has_the_margin_not_the_end_effector_radius():
+    """A point 12 mm off a box face is in the end effector's (2 cm-inflated) field, not in the
+    arm's (5 mm); a point on the face is in both."""
+    from fte.joint_space import arm_obstacle_field
+    from fte.plan import TaskPlan
+    from fte.scene.layers import TaskScene, task_density_field
+
+    obj = _box_scene([0.5, 0.0, 0.2])
+    ee = task_density_field(obj, (), ee_radius_m=0.02)
+    arm = arm_obstacle_field(TaskScene(obj, ee, ()), TaskPlan(), 0.005).field
+    face, off = np.array([[0.54, 0.0, 0.2]]), np.array([[0.552, 0.0, 0.2]])
+    th = TaskPlan().avoid.rho_th
+    from fte.scene.obstacles import DEFAULT_POWER
+
+    def rho(f, x):  # the field stores the power sum S; rho = S^(1/p) (fte.scene.obstacles)
+        return f.density(x[None])[0, 0] ** (1.0 / DEFAULT_POWER)
+
+    assert rho(ee, off) > th and rho(arm, off) < 0.2 * th
+    assert rho(arm, face) > th and rho(ee, face) > th
+
+
+def test_a_box_on_the_elbows_path_is_flagged_and_a_clear_path_is_not(spot):
+    from fte.joint_space import arm_obstacle_field
+    from fte.plan import TaskPlan
+    from fte.scene.layers import TaskScene, task_density_field
+
+    T = 12
+    a = np.clip(spot.rest_q + np.array([0.6, -0.3, 0.4, 0, 0.2, 0, 0])[: spot.n], spot.lower, spot.upper)
+    q = (spot.rest_q + np.linspace(0, 1, T)[:, None] * (a - spot.rest_q))[None]
+    cp = collision_points(spot, 512, seed=0)
+    P = posed_collision_points(spot, cp, q)
+    el = np.flatnonzero(np.isin(np.array(cp.link_names)[cp.link], ["arm_link_el0", "arm_link_el1"]))
+    elbow = P[0, T // 2, el].mean(axis=0)
+    out = []
+    for centre in (elbow, elbow + [0.0, 0.0, 2.0]):
+        obj = _box_scene(centre, 0.04)
+        sc = arm_obstacle_field(TaskScene(obj, task_density_field(obj, ()), ()), TaskPlan(), 0.005)
+        ctx = AvoidContext(sc.field, {}, np.ones((1, len(sc.field.names)), bool), np.ones(1, bool))
+        out.append(arm_collisions(spot, cp, q, None, ctx, np.array([0, T])))
+    hit, clear = out
+    assert hit.collided[0] and hit.link_names[hit.worst_link[0]] in ("arm_link_el0", "arm_link_el1", "arm_link_hr0")
+    assert hit.rho[0, T // 2] > ctx.options.rho_th and hit.rho[0, 0] < hit.rho[0, T // 2]
+    assert not clear.collided[0] and clear.rho_max[0] == 0.0
