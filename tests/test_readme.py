@@ -5,11 +5,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from fte.examples import write_example
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
+@pytest.mark.slow  # the block also runs in test_every_python_block_of_the_readme_runs
 def test_readme_python_example_runs(tmp_path, monkeypatch):
     block = re.search(r"## Python API\s+```python\n(.*?)```", README.read_text(), re.S).group(1)
     write_example("write-a", tmp_path)

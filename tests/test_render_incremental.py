@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fte.gaussians import GaussianScene
 from scipy.spatial.transform import Rotation
 
+from fte.gaussians import GaussianScene
 from fte.scene.cameras import Camera
 from fte.scene.render.cpu import render
 from fte.scene.render.incremental import IncrementalRenderer, Part

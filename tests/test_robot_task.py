@@ -9,10 +9,10 @@ import h5py
 import numpy as np
 import pytest
 import yaml
+from _metric_reference import dtw_mean_cost, resample_pos
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from _metric_reference import dtw_mean_cost, resample_pos
 from fte.cli import main
 from fte.config import load_config
 from fte.errors import FteError
@@ -288,7 +288,13 @@ def test_align_to_the_robot_through_the_cli(tmp_path):
 
 
 def test_robot_body_links_are_the_posed_surface():
-    from fte.robot import RobotBody, load_robot, posed_robot_gaussians, robot_surface, spot_arm_options
+    from fte.robot import (
+        RobotBody,
+        load_robot,
+        posed_robot_gaussians,
+        robot_surface,
+        spot_arm_options,
+    )
 
     r = load_robot(spot_arm_options())
     body = RobotBody(r, robot_surface(r, spacing_m=0.01))

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from _outputs import differences, read_outputs
+
 from fte.errors import FteError
 from fte.examples import write_example
 from fte.pipeline import run_synth
@@ -96,6 +96,7 @@ def _ray():
     return pytest.importorskip("ray", reason="the Ray tests need the 'ray' extra (pip install 'follow-the-expert[ray]')")
 
 
+@pytest.mark.slow  # an end-to-end run; CI runs it with -m slow
 def test_ray_two_workers_write_the_unsharded_files(task, reference, tmp_path):
     _ray()
     run_synth(task, tmp_path, num_demos=12, shard_size=5, workers=2, **FAST)
@@ -114,6 +115,7 @@ def test_ray_one_worker_and_a_failing_task(task, reference, tmp_path, monkeypatc
     assert done == ["shard-0000000-0000005", "shard-0000010-0000012"]
 
 
+@pytest.mark.slow  # an end-to-end run; CI runs it with -m slow
 def test_single_process_path_does_not_import_ray(task, tmp_path):
     code = ("import sys\nfrom fte.pipeline import run_synth\n"
             f"run_synth({str(task)!r}, {str(tmp_path)!r}, num_demos=4, shard_size=2, quiet=True, plots=False, "
@@ -175,6 +177,7 @@ def test_foreign_files_are_refused_unless_overwrite(task, tmp_path):
         run_synth(task, tmp_path, num_demos=2, **FAST)
 
 
+@pytest.mark.slow  # an end-to-end run; CI runs it with -m slow
 def test_stale_outputs_of_another_task_are_cleared(task, tmp_path):
     run_synth(task, tmp_path, num_demos=2, quiet=True, render=False, formats=("lerobot",))
     assert (tmp_path / "plots" / "letters.png").exists() and (tmp_path / "lerobot").exists()
@@ -193,6 +196,7 @@ def _fte(*args, **kw):
                           env={**os.environ, "PYTHONPATH": str(SRC), **kw.pop("env", {})}, **kw)
 
 
+@pytest.mark.slow  # an end-to-end run; CI runs it with -m slow
 def test_an_edited_example_is_never_overwritten(tmp_path):
     r = _fte("synth", "--example", "write-a", "--out", tmp_path, "--num-demos", "2", "--quiet", "--no-plots")
     assert r.returncode == 0, r.stderr
@@ -248,7 +252,7 @@ def tiny_disk(tmp_path):
     subprocess.run(["umount", str(d)], check=False)
 
 
-@pytest.mark.parametrize("args", [[], ["--shard-size", "16"]])
+@pytest.mark.parametrize("args", [[], pytest.param(["--shard-size", "16"], marks=pytest.mark.slow)])
 def test_a_full_disk_is_one_line_and_leaves_nothing(tiny_disk, args):
     out = tiny_disk / "o"
     r = _fte("synth", "--example", "write-a", "--num-demos", "64", "--out", out, "--quiet",

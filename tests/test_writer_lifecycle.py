@@ -9,13 +9,13 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from test_zarr_dp import make_episode
 
 from fte.errors import FteError
 from fte.io.lerobot import LeRobotWriter
 from fte.io.teleop_h5 import TeleopH5Writer
 from fte.io.writer import StagedWriter
 from fte.io.zarr_dp import DPZarrWriter
-from test_zarr_dp import make_episode
 
 
 def _teleop(path):
