@@ -27,11 +27,11 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.plan", "fte.methods", "fte.evaluate", "fte.plots", "fte.joint_space"),  # typed task plan, every method, the robot stage
     ("fte.config",),                                                           # the task config
     ("fte.task", "fte.examples"),                                              # what reads the config
-    ("fte.pipeline", "fte.bench", "fte.preflight", "fte.report", "fte.runs"),  # the jobs, checks, report, runs
+    ("fte.pipeline", "fte.bench", "fte.report", "fte.runs"),                   # the jobs, report, runs at scale
     ("fte.cli", "fte"),                                                        # the command, the lazy root
 ]
 # Only these read the task config (import fte.config).
-CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.preflight", "fte.cli")
+CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.cli")
 
 
 def _module_name(path: Path) -> str:

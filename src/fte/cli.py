@@ -178,7 +178,7 @@ def _cmd_example(a) -> int:
 def _validate_synth(a):
     """Every argument, the config, the expert and the scene header of ``fte synth``, before any work or file."""
     from .pipeline import SynthRequest
-    from .preflight import check_synth
+    from .task.preflight import check_synth
 
     if (a.task is None) == (a.example is None):
         raise FteError("fte synth: give either TASK.yaml or --example NAME")
@@ -261,7 +261,7 @@ def _cmd_bench(a) -> int:
 def _validate_bench(a) -> None:
     """The arguments, config and expert of ``fte bench``, before any work or file."""
     from .pipeline import SynthRequest
-    from .preflight import check_synth
+    from .task.preflight import check_synth
 
     if (a.task is None) == (a.example is None):
         raise FteError("fte bench: give either TASK.yaml or --example NAME")

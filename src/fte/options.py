@@ -2,7 +2,7 @@
 
 An option set is defined once, as a frozen pydantic dataclass next to the code that uses it
 (``DMPOptions`` in :mod:`fte.motion.skill`, ``AvoidOptions`` in :mod:`fte.motion.avoid`, ...).
-The task config (:mod:`fte.config`) embeds those same classes as its sections, so a YAML key is
+The task config embeds those same classes as its sections, so a YAML key is
 validated by the type the code receives, and there is no second copy of any default to keep in
 sync. Unknown fields are errors; an invalid value raises :class:`~fte.errors.FteError` naming the
 option set and the field.
@@ -53,7 +53,7 @@ def options(cls: type[T]) -> type[T]:
 
     Field constraints are written as ``Annotated[float, Field(gt=0)]``; cross-field checks go in
     ``__post_init__``. Constructing one with bad values raises :class:`FteError` (inside a
-    :class:`~fte.config.TaskConfig` the config loader reports the field's path instead).
+    task config the config loader reports the field's path instead).
     :func:`dataclasses.replace` and :func:`dataclasses.fields` work as for any dataclass.
     """
     pdc = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid"))(cls)

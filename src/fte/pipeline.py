@@ -24,7 +24,7 @@ from .io.teleop_h5 import list_demo_keys, read_teleop_h5
 from .methods import METHODS, SynthResult, synthesize_method
 from .motion.segment import segment
 from .motion.skill import SkillModel, fit
-from .preflight import check_synth
+from .task.preflight import check_synth
 from .progress import Reporter
 from .runs.folder import SHARDS_DIR, OutputFolder, Staging, is_no_space, no_space_error
 from .task.outputs import FORMATS, OutputPlan, write_outputs

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import TaskConfig
-from .demo import Demo
-from .errors import FteError
+from ..config import TaskConfig
+from ..demo import Demo
+from ..errors import FteError
 
 __all__ = ["WORKSPACE_LIMIT_M", "BYTES_PER_SAMPLE", "check_out_dir", "check_workspace", "estimate_synth_bytes",
            "check_memory", "check_scene_file", "check_robot", "check_synth"]
@@ -107,7 +107,7 @@ def check_scene_file(cfg: TaskConfig) -> None:
     sc = cfg.scene
     if sc is None or sc.source == "procedural":
         return
-    from .io.splat import splat_count
+    from ..io.splat import splat_count
 
     path = cfg.resolve(sc.source)
     if not path.is_file():
@@ -134,7 +134,7 @@ def check_synth(cfg: TaskConfig, num_demos: int, out_dir: str | os.PathLike | No
     if out_dir is not None:
         check_out_dir(out_dir)
     if expert is None:
-        from .io.loaders import load_demo
+        from ..io.loaders import load_demo
 
         expert = load_demo(cfg.expert_path, demo_key=cfg.demo_key)
     check_workspace(expert)
@@ -150,8 +150,8 @@ def check_robot(cfg: TaskConfig, expert: Demo) -> None:
     ``arm_q`` has the arm's width. Raises :class:`FteError` naming the file and the item."""
     if cfg.robot is None:
         return
-    from .joint_space import check_expert, start_configuration
-    from .task.robot import task_robot
+    from ..joint_space import check_expert, start_configuration
+    from .robot import task_robot
 
     robot = task_robot(cfg)
     q0, _ = start_configuration(robot, expert)
