@@ -115,14 +115,18 @@ def resample_positions(pos: ArrayLike, n: int, t: ArrayLike | None = None) -> np
     -------
     (n, 3) array, m
     """
-    where = "resample_positions"
-    p = _seq(pos, 3, where, "pos")
+    return _resample_linear(pos, 3, n, t, "resample_positions", "pos")
+
+
+def _resample_linear(seq, dim: int, n, t, where: str, field: str) -> np.ndarray:
+    # Piecewise-linear resampling of a (T, dim) sequence on n values of normalised time.
+    p = _seq(seq, dim, where, field)
     n = _check_n(n, where)
     s = _norm_time(len(p), _times(t, len(p), where, "t"))
     if len(p) == 1:
         return np.repeat(p, n, axis=0)
     grid = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
-    return np.stack([np.interp(grid, s, p[:, d]) for d in range(3)], axis=1)
+    return np.stack([np.interp(grid, s, p[:, d]) for d in range(dim)], axis=1)
 
 
 def resample_quats(quat_xyzw: ArrayLike, n: int, t: ArrayLike | None = None) -> np.ndarray:
@@ -513,17 +517,18 @@ def dtw_orientation(
     return float(_dtw_single(x, y, _GEODESIC, _band_frac(band, "dtw_orientation")))
 
 
-def _dtw_batch(expert, demos, kind, n_samples, band, t_expert, t_demos, where):
+def _dtw_batch(expert, demos, kind, n_samples, band, t_expert, t_demos, where, dim=None):
+    # dim: columns of a Euclidean sequence (3 for positions, J for joints); quaternions have 4.
     n = _check_n(n_samples, where)
     frac = _band_frac(band, where)
-    dim = 3 if kind == _EUCLIDEAN else 4
     quats = kind == _GEODESIC
+    dim = 4 if quats else (3 if dim is None else dim)
     e = _seq(expert, dim, where, "expert")
     if quats:
         e = _unit_quats(e, where, "expert")
     te = _times(t_expert, len(e), where, "t_expert")
     if n is not None:
-        e = resample_quats(e, n, te) if quats else resample_positions(e, n, te)
+        e = resample_quats(e, n, te) if quats else _resample_linear(e, dim, n, te, where, "expert")
     flat, offsets = _prepare_batch(demos, t_demos, dim, n, where, "demos", quats)
     return _dtw_batch_kernel(np.ascontiguousarray(e), flat, offsets, kind, frac)
 
@@ -579,19 +584,9 @@ def dtw_joints_batch(
     -------
     (N,) array, rad
     """
-    where = "dtw_joints_batch"
-    n = _check_n(n_samples, where)
-    frac = _band_frac(band, where)
     e = np.asarray(expert, dtype=np.float64)
-    dim = e.shape[1] if e.ndim == 2 else -1
-    e = _seq(e, dim, where, "expert")
-    te = _times(t_expert, len(e), where, "t_expert")
-    if n is not None:
-        s = _norm_time(len(e), te)
-        grid = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
-        e = np.repeat(e, n, axis=0) if len(e) == 1 else np.stack([np.interp(grid, s, e[:, d]) for d in range(dim)], 1)
-    flat, offsets = _prepare_batch(demos, t_demos, dim, n, where, "demos", False)
-    return _dtw_batch_kernel(np.ascontiguousarray(e), flat, offsets, _EUCLIDEAN, frac)
+    return _dtw_batch(e, demos, _EUCLIDEAN, n_samples, band, t_expert, t_demos, "dtw_joints_batch",
+                      dim=e.shape[1] if e.ndim == 2 else -1)
 
 
 def dtw_orientation_batch(
