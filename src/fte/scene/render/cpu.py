@@ -590,6 +590,26 @@ def _power(dx, dy, ca, cb, cc):
     return -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
 
 
+@njit(cache=True, inline="always")
+def _blend(acc, trans, p, alpha, cr, cg, cb, z):
+    """Composite one Gaussian into pixel ``p`` front to back; True where the pixel stops.
+
+    ``acc`` (P, 4): accumulated colour and depth; ``trans`` (P,): transmittance. As the reference,
+    a Gaussian that would take the transmittance below ``T_MIN`` is not added and the pixel stops.
+    """
+    t_old = trans[p]
+    t_new = t_old * (1.0 - alpha)
+    if t_new < T_MIN:
+        return True
+    w = alpha * t_old
+    acc[p, 0] += w * cr
+    acc[p, 1] += w * cg
+    acc[p, 2] += w * cb
+    acc[p, 3] += w * z
+    trans[p] = t_new
+    return False
+
+
 @njit(cache=True)
 def _composite_tile(t, tile_start, lists, srec, sreci, width, height, tiles_x, tile, bg,
                     out_rgb, out_alpha, out_depth):
@@ -652,20 +672,9 @@ def _composite_tile(t, tile_start, lists, srec, sreci, width, height, tiles_x, t
                         if ((lv >> lx) & 1) != 0:
                             dx = x0 + lx + 0.5 - u
                             alpha = min(ALPHA_MAX, op * math.exp(_power(dx, dy, ca, cb, cc)))
-                            if alpha >= ALPHA_MIN:
-                                p = base + lx
-                                t_old = trans[p]
-                                t_new = t_old * (1.0 - alpha)
-                                if t_new < T_MIN:
-                                    lv &= ~(np.int64(1) << lx)
-                                    remaining -= 1
-                                else:
-                                    w = alpha * t_old
-                                    acc[p, 0] += w * cr
-                                    acc[p, 1] += w * cg
-                                    acc[p, 2] += w * cbl
-                                    acc[p, 3] += w * z
-                                    trans[p] = t_new
+                            if alpha >= ALPHA_MIN and _blend(acc, trans, base + lx, alpha, cr, cg, cbl, z):
+                                lv &= ~(np.int64(1) << lx)
+                                remaining -= 1
                     live[r] = lv
             if remaining == 0:
                 break
@@ -688,21 +697,9 @@ def _composite_tile(t, tile_start, lists, srec, sreci, width, height, tiles_x, t
                 for lx in range(lx0, lx1 + 1):
                     if ((lv >> lx) & 1) != 0:
                         alpha = min(ALPHA_MAX, op * e)
-                        if alpha >= ALPHA_MIN:
-                            p = base + lx
-                            t_old = trans[p]
-                            t_new = t_old * (1.0 - alpha)
-                            if t_new < T_MIN:
-                                # the reference's stop: this Gaussian is not added
-                                lv &= ~(np.int64(1) << lx)
-                                remaining -= 1
-                            else:
-                                w = alpha * t_old
-                                acc[p, 0] += w * cr
-                                acc[p, 1] += w * cg
-                                acc[p, 2] += w * cbl
-                                acc[p, 3] += w * z
-                                trans[p] = t_new
+                        if alpha >= ALPHA_MIN and _blend(acc, trans, base + lx, alpha, cr, cg, cbl, z):
+                            lv &= ~(np.int64(1) << lx)
+                            remaining -= 1
                     e *= s
                     s *= qx
                 live[r] = lv
