@@ -26,7 +26,7 @@ from .actions import (
     states_from_poses,
 )
 
-__all__ = ["Episode", "resample_episode", "STATE_DIM", "DEFAULT_RATE_HZ"]
+__all__ = ["Episode", "resample_episode", "episode_layout", "STATE_DIM", "DEFAULT_RATE_HZ"]
 
 #: The dataset rate used when none is given, Hz.
 DEFAULT_RATE_HZ = 10.0
@@ -171,6 +171,17 @@ class Episode:
     def camera_names(self) -> tuple[str, ...]:
         """Names of the cameras with images, in insertion order."""
         return tuple(self.images)
+
+
+def episode_layout(first: tuple, ep: "Episode", where: str) -> tuple:
+    """The ``(rot6d, action_kind)`` a dataset is written in: the first episode's (``first`` is
+    ``(None, None)`` before it); a later episode in another layout is an error naming ``where``."""
+    if first[0] is None:
+        return ep.rot6d, ep.action_kind
+    if (ep.rot6d, ep.action_kind) != tuple(first):
+        raise input_error(where, "rot6d/action_kind", f"({ep.rot6d}, {ep.action_kind}) differs from the first "
+                                                      f"episode's ({first[0]}, {first[1]})")
+    return tuple(first)
 
 
 def _resample_times(t0: float, t1: float, rate_hz: float) -> np.ndarray:

@@ -88,7 +88,7 @@ from ..errors import FteError, input_error
 from ..extras import require
 from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
 from .writer import StagedWriter
-from .episode import Episode
+from .episode import Episode, episode_layout
 
 __all__ = [
     "LeRobotWriter",
@@ -504,11 +504,7 @@ class LeRobotWriter(StagedWriter):
                 raise input_error(where, f"images[{c!r}]", f"frames are {shape}, expected {self.image_shape}")
         if self.cameras and self.pix_fmt in ("yuv420p", "yuv422p") and any(s % 2 for s in self.image_shape):
             raise input_error(where, "images", f"{self.pix_fmt} needs even (H, W), got {self.image_shape}")
-        if self.rot6d is None:
-            self.rot6d, self.action_kind = ep.rot6d, ep.action_kind
-        if (ep.rot6d, ep.action_kind) != (self.rot6d, self.action_kind):
-            raise input_error(where, "rot6d/action_kind", f"({ep.rot6d}, {ep.action_kind}) differs from the first "
-                                                          f"episode's ({self.rot6d}, {self.action_kind})")
+        self.rot6d, self.action_kind = episode_layout((self.rot6d, self.action_kind), ep, where)
         if self.has_joints is None:
             self.has_joints = ep.joints is not None
         if self.has_joints and self.joint_names is None and ep.joints is not None:

@@ -54,7 +54,7 @@ from ..extras import require
 from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
 from .atomic import move_into_place
 from .writer import StagedWriter
-from .episode import Episode
+from .episode import Episode, episode_layout
 
 __all__ = ["DPZarrWriter", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]
 
@@ -276,11 +276,7 @@ class DPZarrWriter(StagedWriter):
                 self.image_shape = (int(shape[0]), int(shape[1]))
             if tuple(shape) != tuple(self.image_shape):
                 raise input_error(where, f"images[{c!r}]", f"frames are {tuple(shape)}, expected {self.image_shape}")
-        if self.rot6d is None:
-            self.rot6d, self.action_kind = ep.rot6d, ep.action_kind
-        if (ep.rot6d, ep.action_kind) != (self.rot6d, self.action_kind):
-            raise input_error(where, "rot6d/action_kind", f"({ep.rot6d}, {ep.action_kind}) differs from the first "
-                                                          f"episode's ({self.rot6d}, {self.action_kind})")
+        self.rot6d, self.action_kind = episode_layout((self.rot6d, self.action_kind), ep, where)
         if self.has_joints is None:
             self.has_joints = ep.joints is not None
         if self.has_joints and self.joint_names is None and not self._ends and ep.joint_names:
