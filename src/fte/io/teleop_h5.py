@@ -514,12 +514,7 @@ class TeleopH5Writer(StagedWriter):
         grp.attrs["num_samples"] = n
         _set_attrs(grp, attrs, where)
         self._f.flush()  # a write error surfaces here, as an exception
-        self._keys.append(key)
-        self._total += n
-        if n > 1:
-            dt = np.median(np.diff(t2[:, 0]))
-            if np.isfinite(dt) and dt > 0:
-                self._rates.append(1.0 / dt)
+        self._count(key, n, t2)
 
     def copy_demo(self, src: h5py.Group, key: str) -> None:
         """Copy a demo group written by another :class:`TeleopH5Writer` as ``data/<key>``.
@@ -539,8 +534,10 @@ class TeleopH5Writer(StagedWriter):
         ensure_space(self._tmp.parent, need + sum(sizes))
         self._f.copy(src, self._data, name=key)
         self._f.flush()
-        n = int(src.attrs["num_samples"])
-        t2 = src["obs/t"][()]
+        self._count(key, int(src.attrs["num_samples"]), src["obs/t"][()])
+
+    def _count(self, key: str, n: int, t2: np.ndarray) -> None:
+        # A written demo: its key, its samples in the file's ``total``, its rate for ``env_args``.
         self._keys.append(key)
         self._total += n
         if n > 1:
