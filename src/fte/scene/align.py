@@ -8,16 +8,6 @@ applies to move the scene into the robot frame (DESIGN.md: "align to robot frame
 
 Pieces
 ------
-:func:`umeyama`
-    Closed-form least-squares similarity between corresponding point sets (Umeyama 1991),
-    with the reflection fix, optionally weighted.
-:func:`icp`
-    Point-to-point ICP: scipy ``cKDTree`` nearest neighbours, one Umeyama step per
-    iteration, outlier handling by a hard distance gate, trimming and/or an adaptive
-    median + k MAD gate; Anderson-accelerated (safeguarded) and run coarse to fine over
-    nested subsets. Without an initial guess, a coarse search over the principal-axis
-    frames (24 proper signed axis permutations, plus the identity) picks the start.
-    ``method="small_gicp"`` refines a rigid pose with the small_gicp library instead (GICP).
 :func:`align_scene`
     :func:`icp` on the opacity-filtered Gaussian centres of a scene; warns when the fit is
     poor.
