@@ -4,7 +4,9 @@
    :func:`fte.joint_space.joint_space` with the example's Spot Arm: IK success share of samples,
    the share of demos infeasible per reason at the first draw, redraws, demos left out, the arm's
    collision rate and minimum clearance (and the end effector's) before and after rejection. On
-   push-pick-place also with ``robot.reject_arm_collisions: true``.
+   push-pick-place and sweep also with the coupling on the tool point alone
+   (``robot.avoid_with_hand: false``, the anchor of the hand's coupling) and without avoidance
+   (``fte``), both with ``reject_arm_collisions: false`` so the rates are the first draw's.
 2. Render overhead: push-pick-place demo 0 rendered (both cameras, dataset rate, incremental CPU
    renderer, a fresh renderer per run) with the arm (one part per link, its own gripper) and
    without (the procedural gripper), alternating in the same process; median CPU-seconds per
@@ -27,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
-def stage(name: str, demos: int, **robot):
+def stage(name: str, demos: int, method: str | None = None, **robot):
     from fte.config import load_config
     from fte.examples import write_example
     from fte.joint_space import joint_space
@@ -37,12 +39,16 @@ def stage(name: str, demos: int, **robot):
     from fte.task import build_task_scene, plan_task
 
     cfg = load_config(write_example(name, tempfile.mkdtemp(), scene_assets=False))
+    cfg = cfg.model_copy(update={"robot": replace(cfg.robot, **robot)})
     demo, model = prepare(cfg)
     plan = plan_task(cfg)
     scene = build_task_scene(cfg) if cfg.scene is not None else None
-    method, _ = resolve_method(None, scene is not None, cfg.avoid.enabled)
+    method, _ = resolve_method(method, scene is not None, cfg.avoid.enabled)
+    t0 = time.perf_counter()
     res = synthesize_method(method, model, plan, demos, 0, scene=scene)
-    robot = load_robot(replace(cfg.robot, **robot), cfg.base_dir)
+    print(f"  {name}: synthesis ({method}, hand {'on' if plan.hand is not None else 'off'}) "
+          f"{time.perf_counter() - t0:.2f} s")
+    robot = load_robot(cfg.robot, cfg.base_dir)
     t0 = time.perf_counter()
     js = joint_space(robot, model, plan, res, demo, method=method, seed=0, scene=scene)
     return method, js.report, time.perf_counter() - t0
@@ -109,10 +115,9 @@ def main(argv=None) -> int:
     print(f"Robot stage, {a.demos} demos per example (Spot Arm, the examples' robot: section):")
     for name in ("write-a", "push-pick-place", "sweep"):
         show(name, *stage(name, a.demos))
-    try:
-        show("push-pick-place", *stage("push-pick-place", a.demos, reject_arm_collisions=True))
-    except Exception as e:  # every draw of every demo collides: the stage says so
-        print(f"  push-pick-place (reject_arm_collisions True): {e}")
+    for name in ("push-pick-place", "sweep"):
+        show(name + " tool pt", *stage(name, a.demos, reject_arm_collisions=False, avoid_with_hand=False))
+        show(name + " no avoid", *stage(name, a.demos, method="fte", reject_arm_collisions=False))
     if not a.no_render:
         render_overhead(a.repeats)
     return 0

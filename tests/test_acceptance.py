@@ -20,7 +20,12 @@ def test_push_pick_place_obstacle_avoidance(tmp_path, n):
     c = m["compare_oa"]
     assert m["num_demos"] == n
     assert c["oa_on"]["collision_rate"] == 0.0
-    assert c["oa_off"]["collision_rate"] > 0.2  # a clearly visible share hits the plant
+    assert c["oa_off"]["collision_rate"] > 0.05  # the tool point itself hits the plant in some carries
+    # The Spot's hand is what hits it without avoidance; with the hand-aware coupling and the
+    # arm-collision redraws no written demo's arm collides.
+    assert c["oa_off"]["arm_collision_rate"] > 0.4
+    assert c["oa_on"]["arm_collision_rate"] == 0.0
+    assert m["robot"]["after_rejection"]["arm_collision_rate"] == 0.0
     assert c["dtw_pos_ratio_on_over_off"] < 1.5
     assert m["summary"]["goal_err_pos_m"]["max"] < 5e-3  # every segment reaches its perturbed goal
 

@@ -243,7 +243,11 @@ def test_captured_scene_with_labels_avoids_like_the_procedural_one(tmp_path):
     m = fit(d, segment(d))
     on = synthesize(m, plan_task(cfg), 64, 0, scene=sc, avoid=True).batch
     off = synthesize(m, plan_task(cfg), 64, 0, scene=sc, avoid=False).batch
-    assert on.extras["collided"].mean() == 0.0 and off.extras["collided"].mean() > 0.2
+    assert on.extras["collided"].mean() == 0.0 and off.extras["collided"].mean() > 0.05
+    # The same obstacles as the procedural scene: the same demos collide without avoidance.
+    ref = synthesize(m, plan_task(cfg_proc := config_from_dict(yaml.safe_load(text), base_dir=tmp_path)), 64, 0,
+                     scene=build_task_scene(cfg_proc), avoid=False).batch
+    np.testing.assert_array_equal(off.extras["collided"], ref.extras["collided"])
 
 
 def test_kernel_gains_are_taken_by_name_from_the_options():

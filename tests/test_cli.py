@@ -184,9 +184,10 @@ def test_eval_reports_collisions_of_a_scene_task(tmp_path, capsys):
     task = write_example("push-pick-place", tmp_path / "ex", scene_assets=False)
     cfg = yaml.safe_load(task.read_text())
     cfg["output"]["formats"] = []
+    cfg["robot"]["reject_arm_collisions"] = False  # keep the colliding demos this test measures
     task.write_text(yaml.safe_dump(cfg, sort_keys=False))
     out = tmp_path / "out"
-    assert main(["synth", str(task), "--out", str(out), "--num-demos", "8", "--no-avoid", "--no-render",
+    assert main(["synth", str(task), "--out", str(out), "--num-demos", "24", "--no-avoid", "--no-render",
                  "--no-plots", "--no-report", "--quiet"]) == 0
     synth = json.loads((out / "metrics.json").read_text())
     assert main(["eval", str(out / "demos.h5"), "--expert", str(task.parent / "expert.h5"), "--task", str(task),

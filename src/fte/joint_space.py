@@ -52,7 +52,7 @@ from .robot import (
 from .robot.ik import arm_q_of_demo
 
 __all__ = ["JointCheck", "JointSpaceResult", "start_configuration", "check_expert", "check_batch",
-           "joint_space", "arm_obstacle_field", "ARM_COLLISION"]
+           "joint_space", "arm_obstacle_field", "arm_collisions_as_drawn", "ARM_COLLISION"]
 
 #: The rejection reason of a demo whose arm collides (besides :data:`fte.robot.REASONS`).
 ARM_COLLISION = "arm_collision"
@@ -199,6 +199,14 @@ def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: Ta
         if reject_arm_collisions:
             rejected = rejected | arm.collided
     return JointCheck(ik=ik, feasibility=feas, arm=arm, rejected=rejected)
+
+
+def arm_collisions_as_drawn(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, scene):
+    """The arm collisions of every demo of ``res`` as it is (IK from the expert's start, no
+    redraws): what the robot stage sees at a first draw. An :class:`fte.robot.ArmCollisions`."""
+    q0, _ = start_configuration(robot, expert)
+    points = collision_points(robot, robot.options.collision_points)
+    return check_batch(robot, points, res, q0, plan, model, scene).arm
 
 
 # ----------------------------------------------------------------------------------------------

@@ -427,9 +427,17 @@ def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq:
     extra["outputs"] = {"demos_h5": str(h5), "rate_hz": written["rate_hz"], "cameras": list(written["cameras"]),
                         **{k: str(written[k]) for k in ("dp_zarr", "lerobot") if k in written}}
     if other is not None:
-        extra["compare_oa"] = _compare_oa(oa_on, (per, res), (per_other, other))
+        arm = None
+        if cfg.robot is not None:
+            with rep.stage("the robot: arm collisions of both runs"):
+                arm = _arm_rates(cfg, ctx, res, other)
+        extra["compare_oa"] = _compare_oa(oa_on, (per, res), (per_other, other), arm)
         c = extra["compare_oa"]
-        rep.info(f"collision rate: avoidance on {c['oa_on']['collision_rate']:.1%}, off {c['oa_off']['collision_rate']:.1%}")
+        msg = f"collision rate: avoidance on {c['oa_on']['collision_rate']:.1%}, off {c['oa_off']['collision_rate']:.1%}"
+        if arm is not None:
+            msg += (f"; the arm's: on {c['oa_on']['arm_collision_rate']:.1%}, "
+                    f"off {c['oa_off']['arm_collision_rate']:.1%}")
+        rep.info(msg)
     report = metrics_report(
         per, keys=keys, task=cfg.name, method=method, seed=seed, expert=str(cfg.expert_path),
         num_segments=model.n_segments, synthesis_wall_time_s=res.wall_time_s,
@@ -504,12 +512,27 @@ def robot_stage(cfg: TaskConfig, demo: Demo, model: SkillModel, plan, res: Synth
     return js.result, RobotStage(js, robot, render_robot(cfg))
 
 
-def _compare_oa(oa_on: bool, this: tuple, other: tuple) -> dict:
-    # The same demos with avoidance on and off: metrics of both runs and the DTW ratio.
+def _arm_rates(cfg: TaskConfig, ctx, res: SynthResult, other: SynthResult) -> tuple[float, float]:
+    """Share of demos whose arm collides in this run (as written) and in the comparison run."""
+    from .joint_space import arm_collisions_as_drawn
+    from .task.robot import task_robot
+
+    demo, model, plan, scene = ctx
+    robot = task_robot(cfg)
+    return tuple(float(arm_collisions_as_drawn(robot, model, plan, r, demo, scene).collided.mean())
+                 for r in (res, other))
+
+
+def _compare_oa(oa_on: bool, this: tuple, other: tuple, arm: tuple | None = None) -> dict:
+    # The same demos with avoidance on and off: metrics of both runs and the DTW ratio; with a
+    # robot, also the share of demos whose arm collides (this run as written, after the robot
+    # stage's redraws; the other as drawn).
     runs = {True: this, False: other} if oa_on else {True: other, False: this}
+    arm_of = None if arm is None else ({True: arm[0], False: arm[1]} if oa_on else {True: arm[1], False: arm[0]})
     c = {
         ("oa_on" if on else "oa_off"): {
             "collision_rate": float(np.mean(p["collided"])),
+            **({} if arm_of is None else {"arm_collision_rate": arm_of[on]}),
             "summary": metrics_report(p)["summary"],
             "synthesis_wall_time_s": r.wall_time_s,
         }

@@ -15,7 +15,7 @@ import numpy as np
 from .baselines.planner import PlannerOptions
 from .baselines.trajopt import TrajOptOptions
 from .motion.attach import segment_attachments
-from .motion.avoid import AvoidContext, AvoidOptions
+from .motion.avoid import AvoidContext, AvoidOptions, HandBody
 from .motion.perturb import PerturbSpec
 from .scene.layers import FIXTURES_LAYER, TaskScene
 
@@ -70,6 +70,9 @@ class TaskPlan:
         ``end_effector_from_camera`` of the wrist camera (the trajopt baseline's view term).
     num_demos, seed, batch_size : int
         Defaults of a run.
+    hand : HandBody or None
+        Points on the robot's hand the obstacle coupling keeps clear (None: the tool point alone;
+        see :func:`fte.robot.hand_body`).
     """
 
     name: str = "task"
@@ -83,6 +86,7 @@ class TaskPlan:
     num_demos: int = 256
     seed: int = 0
     batch_size: int = 256
+    hand: HandBody | None = None
 
     def segment(self, k: int) -> SegmentPlan | None:
         """Segment ``k``'s plan (None past the listed segments)."""
@@ -142,7 +146,8 @@ def avoid_context(plan: TaskPlan, model, scene: TaskScene, object_poses: dict, *
     on = plan.avoid.enabled if enabled is None else bool(enabled)
     seg_on = seg_on & on
     poses = {nm: p for nm, p in object_poses.items() if nm in scene.field.names}
-    return AvoidContext(field=scene.field, object_poses=poses, active=active, enabled=seg_on, options=plan.avoid)
+    return AvoidContext(field=scene.field, object_poses=poses, active=active, enabled=seg_on, options=plan.avoid,
+                        hand=plan.hand)
 
 
 def attachments(plan: TaskPlan, model) -> list[tuple[str, ...]]:

@@ -18,9 +18,9 @@ DESCRIPTION = "Push a box out of clutter, grasp it, and place it in a bowl"
 
 BOX = (0.62, 0.06, 0.025)  # centre of a 5 cm cube, m
 PUSH = 0.10
-BOWL = (0.42, -0.22, 0.03)
+BOWL = (0.36, -0.26, 0.03)
 CLUTTER = {
-    "clutter_a": ((0.74, 0.06, 0.04), "box", (0.06, 0.10, 0.08), (0.8, 0.3, 0.3)),
+    "clutter_a": ((0.78, 0.06, 0.04), "box", (0.06, 0.10, 0.08), (0.8, 0.3, 0.3)),
     "clutter_b": ((0.62, 0.15, 0.035), "cylinder", (0.06, 0.06, 0.07), (0.3, 0.7, 0.4)),
     "clutter_c": ((0.63, -0.03, 0.03), "box", (0.05, 0.05, 0.06), (0.6, 0.4, 0.8)),
 }
@@ -33,11 +33,12 @@ def expert(seed: int = 0):
     zc = 0.03  # fingertips at box mid-height for the push, and for the grasp
     px = bx - PUSH
     wps = [
-        Waypoint((0.35, 0.0, 0.30), down),
-        Waypoint((bx + 0.045, by, 0.12), down, move_s=2.2),
-        Waypoint((bx + 0.045, by, zc), down, move_s=0.9, pause_s=0.2, mark=True),
-        Waypoint((px + 0.045, by, zc), down, move_s=1.6, mark=True, contact=True),
-        Waypoint((px + 0.045, by, 0.12), down, move_s=0.7),
+        # The operator pushes with the jaw closed (a compact pusher: the open jaw would hit the clutter).
+        Waypoint((0.35, 0.0, 0.30), down, gripper=1.0),
+        Waypoint((bx + 0.045, by, 0.12), down, move_s=2.2, gripper=1.0),
+        Waypoint((bx + 0.045, by, zc), down, move_s=0.9, pause_s=0.2, gripper=1.0, mark=True),
+        Waypoint((px + 0.045, by, zc), down, move_s=1.6, gripper=1.0, mark=True, contact=True),
+        Waypoint((px + 0.045, by, 0.12), down, move_s=0.7, pause_s=0.4, gripper=0.0),
         Waypoint((px, by, 0.12), down, move_s=0.8),
         Waypoint((px, by, zc), down, move_s=0.9, pause_s=0.6, gripper=1.0, mark=True),
         Waypoint((px, by, 0.16), down, move_s=1.0, gripper=1.0, mark=True),
@@ -61,7 +62,7 @@ def config() -> dict:
     }
     # The real houseplant capture, a fragile obstacle beside the carry to the bowl: the expert
     # passes it, but a good share of naively retargeted carries would sweep through its leaves.
-    objects["plant"] = {"pose": {"pos": [0.58, -0.12, 0.0]}, "size_m": [0.0, 0.0, 0.3], "role": "obstacle"}
+    objects["plant"] = {"pose": {"pos": [0.55, -0.19, 0.0]}, "size_m": [0.0, 0.0, 0.3], "role": "obstacle"}
     for name, (pos, shape, size, color) in CLUTTER.items():
         # The clutter the box is wedged in moves with it, so a perturbed scene stays consistent.
         objects[name] = {"pose": {"pos": list(pos)}, "shape": shape, "size_m": list(size), "color": list(color),
@@ -84,7 +85,7 @@ def config() -> dict:
             "objects": {
                 "box": {"trans_sigma_m": [0.025, 0.025, 0.0], "trans_bound_m": [0.05, 0.05, 0.0],
                         "rot_sigma_deg": [0.0, 0.0, 10.0], "rot_bound_deg": [0.0, 0.0, 20.0]},
-                "bowl": {"trans_sigma_m": [0.03, 0.03, 0.0], "trans_bound_m": [0.06, 0.06, 0.0]},
+                "bowl": {"trans_sigma_m": [0.04, 0.04, 0.0], "trans_bound_m": [0.08, 0.08, 0.0]},
             },
             "time_scale": {"sigma": 0.08, "bound": 0.15},
         },
@@ -95,5 +96,6 @@ def config() -> dict:
         "synth": {"num_demos": 256, "seed": 0},
         # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
         # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.
-        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0]},
+        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0],
+                  "reject_arm_collisions": True},
     }

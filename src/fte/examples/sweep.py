@@ -78,7 +78,7 @@ def config() -> dict:
             "cup": {"pose": {"pos": list(CUP)}, "shape": "cylinder", "size_m": [0.08, 0.08, 0.10],
                     "color": [0.2, 0.4, 0.8], "role": "obstacle"},
             # The real houseplant capture beside the carries between the sponge and the spill.
-            "plant": {"pose": {"pos": [0.59, 0.10, 0.0]}, "size_m": [0.0, 0.0, 0.3], "role": "obstacle"},
+            "plant": {"pose": {"pos": [0.64, 0.16, 0.0]}, "size_m": [0.0, 0.0, 0.3], "role": "obstacle"},
         },
         "scene": {"source": "procedural"},
         "perturb": {
@@ -94,5 +94,6 @@ def config() -> dict:
         "synth": {"num_demos": 256, "seed": 0},
         # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
         # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.
-        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0]},
+        "robot": {"preset": "spot_arm", "base": {"pos": [-0.25, 0.0, 0.05]}, "gripper_map": [-0.8, 0.0],
+                  "reject_arm_collisions": True},
     }

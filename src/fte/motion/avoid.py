@@ -31,6 +31,17 @@ collision threshold :math:`\rho_{th}` (:math:`\sigma` a smoothstep from :math:`\
 over the last ``end_fade`` of its phase, so the gripper still reaches goals that touch objects.
 :math:`\nabla\rho` is the sum of the gradients at the two points.
 
+**The hand** (:class:`HandBody`, optional): with a robot, the end effector is more than its tool
+point. A second channel takes the largest density over points on the hand and gripper (the links
+rigid with the tool frame, :func:`fte.robot.hand_body`), posed by the rollout's orientation at each
+sample and chosen for the expert's gripper opening there, with its own gate and summed gradient;
+its acceleration is added to the tool point's. It fades out within one hand radius :math:`r` of
+the goal, :math:`w^{hand}_{goal} = \sigma((d - r) / r)`: there the hand may touch what the goal
+touches, and the tool must still get there. The return term is down-weighted by the larger of the
+two gates. The points sit inside the hand by the field's inflation less the arm's collision
+margin, so a point at the threshold is a hand surface at about that margin from the obstacle.
+Layers whose support box the hand's bounding sphere (grown by the lookahead) misses are skipped.
+
 The bounded return-to-reference term pulls back to the nominal (obstacle-free, phase-indexed)
 rollout once clear:
 
@@ -55,11 +66,11 @@ import numpy as np
 from pydantic import Field
 
 from ..options import options
-from ..scene.density import field_density_at, field_density_value_at
+from ..scene.density import _to_object, field_density_at, field_density_value_at
 from ..scene.obstacles import DEFAULT_POWER, from_power_sum
 from .dmp import DMP, discretize
 
-__all__ = ["AvoidOptions", "AvoidContext", "BODY_DIRECTIONS", "rollout_avoid", "body_density"]
+__all__ = ["AvoidOptions", "AvoidContext", "HandBody", "BODY_DIRECTIONS", "rollout_avoid", "body_density"]
 
 
 @options
@@ -139,6 +150,51 @@ def _body_directions() -> np.ndarray:
 
 #: Unit offsets of the end-effector body samples (scaled by ``ee_radius_m``), (15, 3).
 BODY_DIRECTIONS = _body_directions()
+
+
+@dataclass(frozen=True, eq=False)
+class HandBody:
+    """Points on the hand and gripper in the tool frame, at a few gripper openings.
+
+    Built by :func:`fte.robot.hand_body`; the coupling takes the largest density over them (see
+    the module docstring).
+
+    Attributes
+    ----------
+    points : (S, B, 3) float64, tool frame, m
+        Point ``b`` at gripper value ``gripper[s]`` (the same surface point at every opening;
+        row ``b = 0`` is the tool point itself).
+    gripper : (S,) float64
+        Gripper values (0 open .. 1 closed), ascending.
+    """
+
+    points: np.ndarray
+    gripper: np.ndarray
+
+    def __post_init__(self):
+        p = np.asarray(self.points, dtype=np.float64)
+        g = np.asarray(self.gripper, dtype=np.float64)
+        if p.ndim != 3 or p.shape[2] != 3 or p.shape[0] != len(g) or len(g) == 0:
+            raise ValueError(f"HandBody: points must be (S, B, 3) with S = len(gripper) > 0, got {p.shape} "
+                             f"and {g.shape}")
+        object.__setattr__(self, "points", np.ascontiguousarray(p))
+        object.__setattr__(self, "gripper", g)
+
+    @property
+    def n(self) -> int:
+        """Number of points per opening."""
+        return int(self.points.shape[1])
+
+    def bounding_spheres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per opening, a sphere holding every point: centres (S, 3) tool frame and radii (S,), m."""
+        lo, hi = self.points.min(axis=1), self.points.max(axis=1)
+        c = 0.5 * (lo + hi)
+        return c, np.linalg.norm(self.points - c[:, None], axis=2).max(axis=1)
+
+    def levels(self, gripper: np.ndarray) -> np.ndarray:
+        """Index of the nearest opening for each gripper value, same shape, int64."""
+        g = np.asarray(gripper, dtype=np.float64)
+        return np.abs(g[..., None] - self.gripper).argmin(axis=-1).astype(np.int64)
 
 
 class _AvoidGains(NamedTuple):
@@ -228,10 +284,77 @@ def _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, 
     return rmax
 
 
+@nb.njit(cache=True, inline="always")
+def _repulsion(grad, weight, speed, yd0, yd1, yd2, gain, gamma, h0):
+    """The coupling's acceleration ``lambda (n + gamma t)`` for one density gradient (m/s^2).
+
+    ``grad`` (3,) the summed density gradient (1/m), ``weight`` the gate times the fades (0..1),
+    ``speed`` and ``yd*`` the velocity (m/s); ``gain``, ``gamma``, ``h0`` as in the module docstring.
+    """
+    gn = np.sqrt(grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2])
+    if weight <= 0.0 or gn <= 1e-12:
+        return 0.0, 0.0, 0.0
+    n0 = -grad[0] / gn
+    n1 = -grad[1] / gn
+    n2 = -grad[2] / gn
+    head = 0.0
+    t0 = 0.0
+    t1 = 0.0
+    t2 = 0.0
+    if speed > 1e-6:
+        u0 = yd0 / speed
+        u1 = yd1 / speed
+        u2 = yd2 / speed
+        dot = n0 * u0 + n1 * u1 + n2 * u2
+        head = max(0.0, -dot)
+        t0 = n0 - dot * u0
+        t1 = n1 - dot * u1
+        t2 = n2 - dot * u2
+        tn = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if tn > 1e-9:
+            t0 /= tn
+            t1 /= tn
+            t2 /= tn
+        else:
+            t0 = 0.0
+            t1 = 0.0
+            t2 = 0.0
+    lam = gain * weight * (h0 + (1.0 - h0) * head)
+    return lam * (n0 + gamma * t0), lam * (n1 + gamma * t1), lam * (n2 + gamma * t2)
+
+
+@nb.njit(cache=True)
+def _layers_near(poses, n, active, layer_box, x, y, z, radius, out):
+    """Which active layers' support boxes a sphere reaches; fills ``out`` (L,) bool, returns any.
+
+    ``poses`` (L, P, 3, 4) world_from_layer (``P = 1``: shared), ``n`` the demo, ``x, y, z`` the
+    sphere's world centre and ``radius`` its radius, m; ``layer_box`` (L, 2, 3) per layer frame.
+    """
+    pi = np.int64(n) if poses.shape[1] > 1 else np.int64(0)
+    anyone = False
+    for li in range(active.shape[0]):
+        out[li] = False
+        if not active[li]:
+            continue
+        ox, oy, oz = _to_object(poses, li, pi, x, y, z)
+        d2 = 0.0
+        for a, v in ((0, ox), (1, oy), (2, oz)):
+            lo = layer_box[li, 0, a]
+            hi = layer_box[li, 1, a]
+            if v < lo:
+                d2 += (lo - v) * (lo - v)
+            elif v > hi:
+                d2 += (v - hi) * (v - hi)
+        if d2 <= radius * radius:
+            out[li] = True
+            anyone = True
+    return anyone
+
+
 @nb.njit(cache=True, parallel=True)
 def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau, t_fine, sub,
                   params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses, active, body,
-                  gains, power, y_out, v_out, rho_out):
+                  hand_pts, hand_rot, hand_level, hand_c, hand_r, layer_box, gains, power, y_out, v_out, rho_out):
     """Obstacle-coupled rollout of one position DMP segment for N demos (module docstring).
 
     Call it through :func:`_run_avoid_kernel`, which passes every argument by name. Positions
@@ -272,7 +395,19 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
     active : (L,) bool
         Layers that count as obstacles.
     body : (B, 3) float64
-        End-effector body sample offsets, m.
+        End-effector body sample offsets, m (used without a hand).
+    hand_pts : (S, H, 3) float64
+        Hand points in the tool frame per gripper opening, m (``H = 0``: no hand, ``body`` is used).
+    hand_rot : (N, T, 3, 3) float64
+        ``world_from_tool`` rotation of each demo at the output samples (a fine step uses its
+        sample's; read only with a hand).
+    hand_level : (T,) int64
+        Opening (index into ``hand_pts``) at each output sample.
+    hand_c, hand_r : (S, 3), (S,) float64
+        Centre (tool frame) and radius of a sphere holding each opening's points, m: a layer whose
+        box ``layer_box`` the sphere (grown by the lookahead) misses is skipped for the hand.
+    layer_box : (L, 2, 3) float64
+        Each layer's support box in its frame (:meth:`fte.scene.density.DensityField.layer_boxes`).
     gains : _AvoidGains
         The coupling's parameters, read by name.
     power : float
@@ -299,7 +434,13 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
     fade_m = gains.goal_fade_m
     end_fade = gains.end_fade
     t_end = t_fine[n_fine - 1]
+    n_hand = hand_pts.shape[1]
     for i in nb.prange(n_demo):
+        hb = np.empty((max(n_hand, 1), 3))  # the hand's points at this step, world axes
+        act_h = np.empty(active.shape[0], dtype=np.bool_)
+        grad_h = np.empty(3)
+        use_hand = False
+        lv = 0
         z = np.empty(3)
         v = np.empty(3)
         zr = np.empty(3)  # the nominal (uncoupled) rollout, integrated alongside as the reference
@@ -330,11 +471,37 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             grad[0] = 0.0
             grad[1] = 0.0
             grad[2] = 0.0
+            grad_h[0] = 0.0
+            grad_h[1] = 0.0
+            grad_h[2] = 0.0
+            use_hand = False
+            if n_hand > 1:
+                js = k // sub
+                lv = hand_level[js]
+                # Layers within reach of the hand (its sphere grown by the lookahead); the rest are
+                # skipped, and with none the tool point alone is evaluated (as without a hand).
+                cw0 = px + (hand_rot[i, js, 0, 0] * hand_c[lv, 0] + hand_rot[i, js, 0, 1] * hand_c[lv, 1]
+                            + hand_rot[i, js, 0, 2] * hand_c[lv, 2])
+                cw1 = py + (hand_rot[i, js, 1, 0] * hand_c[lv, 0] + hand_rot[i, js, 1, 1] * hand_c[lv, 1]
+                            + hand_rot[i, js, 1, 2] * hand_c[lv, 2])
+                cw2 = pz + (hand_rot[i, js, 2, 0] * hand_c[lv, 0] + hand_rot[i, js, 2, 1] * hand_c[lv, 1]
+                            + hand_rot[i, js, 2, 2] * hand_c[lv, 2])
+                use_hand = _layers_near(poses, i, active, layer_box, cw0, cw1, cw2, hand_r[lv] + la_max, act_h)
+                if use_hand:
+                    for b in range(n_hand):
+                        for a in range(3):
+                            hb[b, a] = (hand_rot[i, js, a, 0] * hand_pts[lv, b, 0]
+                                        + hand_rot[i, js, a, 1] * hand_pts[lv, b, 1]
+                                        + hand_rot[i, js, a, 2] * hand_pts[lv, b, 2])
             r_now = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
                                active, i, px, py, pz, body, grad, power)
+            r_hand = 0.0
+            if use_hand:
+                r_hand = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
+                                    act_h, i, px, py, pz, hb[1:n_hand], grad_h, power)
             if k % sub == 0:
                 j = k // sub
-                rho_out[i, j] = r_now
+                rho_out[i, j] = max(r_now, r_hand)
                 y_out[i, j, 0] = px
                 y_out[i, j, 1] = py
                 y_out[i, j, 2] = pz
@@ -344,57 +511,39 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             if k == n_fine - 1:
                 break
             r_b = r_now
+            r_bh = r_hand
             if speed > 1e-6:
                 d = min(speed * la_s, la_max) / speed
                 r_la = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
                                   active, i, px + yd0 * d, py + yd1 * d, pz + yd2 * d, body, grad, power)
                 if r_la > r_b:
                     r_b = r_la
+                if use_hand:
+                    r_la = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
+                                      act_h, i, px + yd0 * d, py + yd1 * d, pz + yd2 * d, hb[1:n_hand], grad_h, power)
+                    if r_la > r_bh:
+                        r_bh = r_la
             gate = _smoothstep((r_b - r_on) / (r_full - r_on))
-            # Fade out near the goal and at the end of the segment.
+            gate_h = _smoothstep((r_bh - r_on) / (r_full - r_on)) if use_hand else 0.0
+            # Fade out near the goal and at the end of the segment. The hand fades within its own
+            # reach of the goal as well: there it may touch what the goal touches, and the tool
+            # must still get there (a hand that collides at the goal is for the robot stage).
             dist_goal = np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
             w_goal = _smoothstep(dist_goal / fade_m) if fade_m > 0 else 1.0
+            w_goal_h = _smoothstep((dist_goal - hand_r[lv]) / hand_r[lv]) if use_hand else 0.0
             w_end = _smoothstep((t_end - t_fine[k]) / (end_fade * t_end)) if end_fade > 0 else 1.0
-            a_obs0 = 0.0
-            a_obs1 = 0.0
-            a_obs2 = 0.0
-            gn = np.sqrt(grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2])
-            if gate > 0.0 and gn > 1e-12:
-                n0 = -grad[0] / gn
-                n1 = -grad[1] / gn
-                n2 = -grad[2] / gn
-                head = 0.0
-                t0 = 0.0
-                t1 = 0.0
-                t2 = 0.0
-                if speed > 1e-6:
-                    u0 = yd0 / speed
-                    u1 = yd1 / speed
-                    u2 = yd2 / speed
-                    dot = n0 * u0 + n1 * u1 + n2 * u2
-                    head = max(0.0, -dot)
-                    t0 = n0 - dot * u0
-                    t1 = n1 - dot * u1
-                    t2 = n2 - dot * u2
-                    tn = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                    if tn > 1e-9:
-                        t0 /= tn
-                        t1 /= tn
-                        t2 /= tn
-                    else:
-                        t0 = 0.0
-                        t1 = 0.0
-                        t2 = 0.0
-                lam = gain * gate * (h0 + (1.0 - h0) * head) * w_goal * w_end
-                a_obs0 = lam * (n0 + gamma * t0)
-                a_obs1 = lam * (n1 + gamma * t1)
-                a_obs2 = lam * (n2 + gamma * t2)
+            a_obs0, a_obs1, a_obs2 = _repulsion(grad, gate * w_goal * w_end, speed, yd0, yd1, yd2, gain, gamma, h0)
+            if gate_h > 0.0:
+                b0, b1, b2 = _repulsion(grad_h, gate_h * w_goal_h * w_end, speed, yd0, yd1, yd2, gain, gamma, h0)
+                a_obs0 += b0
+                a_obs1 += b1
+                a_obs2 += b2
             # Return to the reference rollout, bounded, down-weighted near dense regions.
             e0 = kp * (zr[0] - z[0]) + kd * (vr[0] - v[0]) / tau
             e1 = kp * (zr[1] - z[1]) + kd * (vr[1] - v[1]) / tau
             e2 = kp * (zr[2] - z[2]) + kd * (vr[2] - v[2]) / tau
             en = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            sc = (1.0 - gate) * (min(1.0, amax / en) if en > 0 else 0.0)
+            sc = (1.0 - max(gate, gate_h * w_goal_h)) * (min(1.0, amax / en) if en > 0 else 0.0)
             c[0] = tau * tau * (a_obs0 + sc * e0)
             c[1] = tau * tau * (a_obs1 + sc * e1)
             c[2] = tau * tau * (a_obs2 + sc * e2)
@@ -436,6 +585,12 @@ def _run_avoid_kernel(
     poses: np.ndarray,
     active: np.ndarray,
     body: np.ndarray,
+    hand_pts: np.ndarray,
+    hand_rot: np.ndarray,
+    hand_level: np.ndarray,
+    hand_c: np.ndarray,
+    hand_r: np.ndarray,
+    layer_box: np.ndarray,
     gains: _AvoidGains,
     power: float,
     y_out: np.ndarray,
@@ -453,8 +608,8 @@ def _run_avoid_kernel(
         phi=phi, g0=g0, g1=g1, forcing=forcing, blend_f=blend_forcing, delta=goal_spread, s_map=forcing_map,
         goal=goal, y0=y0, v0=v0, tau=tau, t_fine=t_fine, sub=substeps,
         params=params, cell_start=cell_start, items=items, oversized=oversized, grids=grids, inv_cells=inv_cells,
-        layer_i=layer_i, layer_f=layer_f, poses=poses, active=active, body=body, gains=gains, power=power,
-        y_out=y_out, v_out=v_out, rho_out=rho_out)
+        layer_i=layer_i, layer_f=layer_f, poses=poses, active=active, body=body, hand_pts=hand_pts,
+        hand_rot=hand_rot, hand_level=hand_level, hand_c=hand_c, hand_r=hand_r, layer_box=layer_box, gains=gains, power=power, y_out=y_out, v_out=v_out, rho_out=rho_out)
 
 
 def _refine(t: np.ndarray, m: int) -> np.ndarray:
@@ -484,6 +639,9 @@ def rollout_avoid(
     options: AvoidOptions | None = None,
     power: float = DEFAULT_POWER,
     delta: np.ndarray | None = None,
+    hand: HandBody | None = None,
+    hand_rot: np.ndarray | None = None,
+    gripper: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Obstacle-aware batched rollout of one position DMP.
 
@@ -505,13 +663,20 @@ def rollout_avoid(
         The field's p-norm power (:mod:`fte.scene.obstacles`; 1 for a plain density field).
     delta : (N, 3) array, optional
         Goal offset spread over the segment (see :func:`fte.motion.dmp.rollout`).
+    hand : HandBody, optional
+        Take the density over the hand's points instead of at the tool point alone.
+    hand_rot : (N, T, 3, 3) array
+        With ``hand``: ``world_from_tool`` rotations at the segment's samples (its orientation
+        rollout).
+    gripper : (T,) array
+        With ``hand``: the gripper value at each sample (the nearest opening of ``hand`` is used).
 
     Returns
     -------
     y : (N, T, 3) array, m
     v : (N, T, 3) array, phase velocities
     rho : (N, T) array
-        Body density at each sample (for the collision metric).
+        Body density at each sample (the tool point's, or the hand's largest).
     """
     o = options or AvoidOptions()
     n = len(g)
@@ -526,6 +691,18 @@ def rollout_avoid(
         blend_f = _interp_rows(t_fine, t, dmp.blend_forcing[:, None])[:, 0]
     dl = np.zeros((n, 3)) if delta is None else np.asarray(delta, dtype=np.float64)
     body = BODY_DIRECTIONS[:1]  # the field is inflated by the end-effector radius: sample its centre
+    if hand is None:
+        hand_pts, rot, level = np.zeros((1, 0, 3)), np.zeros((n, 1, 3, 3)), np.zeros(len(t), np.int64)
+        hand_c, hand_r, boxes = np.zeros((1, 3)), np.zeros(1), np.zeros((len(active), 2, 3))
+    else:
+        if hand_rot is None or gripper is None:
+            raise ValueError("rollout_avoid: a hand needs hand_rot and gripper")
+        rot = np.asarray(hand_rot, dtype=np.float64)
+        if rot.shape != (n, len(t), 3, 3):
+            raise ValueError(f"rollout_avoid: hand_rot must be {(n, len(t), 3, 3)}, got {rot.shape}")
+        hand_pts, level = hand.points, hand.levels(np.broadcast_to(gripper, (len(t),)))
+        hand_c, hand_r = hand.bounding_spheres()
+        boxes = field.layer_boxes()
     y = np.empty((n, len(t), 3))
     v = np.empty((n, len(t), 3))
     rho = np.empty((n, len(t)))
@@ -534,8 +711,8 @@ def rollout_avoid(
         phi=c(phi), g0=c(g0), g1=c(g1), forcing=c(forcing), blend_forcing=c(blend_f), goal_spread=c(dl),
         forcing_map=c(transform, dtype=np.float64), goal=c(g, dtype=np.float64), y0=c(y0, dtype=np.float64),
         v0=c(v0, dtype=np.float64), tau=float(dmp.tau), t_fine=c(t_fine), substeps=m, field=field,
-        poses=c(pose_array), active=c(active), body=c(body), gains=_AvoidGains.from_options(o), power=float(power),
-        y_out=y, v_out=v, rho_out=rho)
+        poses=c(pose_array), active=c(active), body=c(body), hand_pts=c(hand_pts), hand_rot=c(rot), hand_level=c(level),
+        hand_c=c(hand_c), hand_r=c(hand_r), layer_box=c(boxes), gains=_AvoidGains.from_options(o), power=float(power), y_out=y, v_out=v, rho_out=rho)
     return y, v, rho
 
 
@@ -646,6 +823,9 @@ class AvoidContext:
         Sphere sampled by the collision metric, m (0: the centre, for inflated fields).
     power : float
         p-norm power of the field (:mod:`fte.scene.obstacles`; 1 for a plain density field).
+    hand : HandBody or None
+        The coupling acts on these hand points (None: the tool point alone). The collision metric
+        stays the end effector's.
     """
 
     field: object
@@ -655,6 +835,7 @@ class AvoidContext:
     options: AvoidOptions = AvoidOptions()
     collision_radius_m: float = 0.0
     power: float = DEFAULT_POWER
+    hand: HandBody | None = None
 
     def take(self, idx) -> "AvoidContext":
         """The context of rollouts ``idx`` (per-demo poses sliced)."""

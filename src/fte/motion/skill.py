@@ -295,18 +295,7 @@ class SkillModel:
                 y_map = np.where(np.isnan(sr), y_int, sr)
                 if o.start_offset_pos == "decay":
                     y_ref = np.where(np.isnan(sr), y, sr)
-            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_map, gp, o.scaling, rot_prior=prior,
-                                      min_dist=o.min_chord_m, max_scale=o.max_scale)
-            # What the forcing map leaves of the goal change is spread over the segment.
-            d_pos = gp - y_ref - np.einsum("nij,j->ni", s_pos, m.pos.g - m.pos.y0) if o.spread_residual else None
-            yp, vp = rollout(m.pos, y, gp, v, s_pos, d_pos)
-            if avoid is not None and avoid.enabled[j]:
-                from .avoid import rollout_avoid
-
-                if pose_arr is None:
-                    pose_arr = avoid.pose_array()
-                yp, vp, _ = rollout_avoid(m.pos, y, gp, v, s_pos, avoid.field, pose_arr, avoid.active[j],
-                                          avoid.options, avoid.power, delta=d_pos)
+            # Orientation first (it does not depend on the position; the hand's coupling needs it).
             # Orientation chart: relative to the actual start orientation, or (a goal whose frame
             # did not turn, see Goals.ori_ref) to the expert's, the start's offset then decaying.
             origin = q
@@ -336,6 +325,22 @@ class SkillModel:
             d_rot = rg - np.einsum("nij,j->ni", s_rot, m.rot.g) if o.spread_residual else None
             rr, vr = rollout(m.rot, r0, rg, w0, s_rot, d_rot)
             qq = quat_exp_chart(origin, rr)
+            s_pos = forcing_transform(m.pos.y0, m.pos.g, y_map, gp, o.scaling, rot_prior=prior,
+                                      min_dist=o.min_chord_m, max_scale=o.max_scale)
+            # What the forcing map leaves of the goal change is spread over the segment.
+            d_pos = gp - y_ref - np.einsum("nij,j->ni", s_pos, m.pos.g - m.pos.y0) if o.spread_residual else None
+            yp, vp = rollout(m.pos, y, gp, v, s_pos, d_pos)
+            if avoid is not None and avoid.enabled[j]:
+                from .avoid import rollout_avoid
+
+                if pose_arr is None:
+                    pose_arr = avoid.pose_array()
+                rot = None
+                if avoid.hand is not None:  # the hand's points follow the orientation rollout
+                    rot = Rotation.from_quat(qq.reshape(-1, 4)).as_matrix().reshape(qq.shape[:2] + (3, 3))
+                yp, vp, _ = rollout_avoid(m.pos, y, gp, v, s_pos, avoid.field, pose_arr, avoid.active[j],
+                                          avoid.options, avoid.power, delta=d_pos, hand=avoid.hand, hand_rot=rot,
+                                          gripper=m.gripper)
             first = 0 if j == 0 else 1  # boundaries are shared: drop the repeated start sample
             pos_parts.append(yp[:, first:])
             quat_parts.append(qq[:, first:])

@@ -22,6 +22,7 @@ from .collision import (
                         posed_collision_points,
 )
 from .feasibility import REASONS, Feasibility, check_feasibility, joint_speeds
+from .hand import hand_body, hand_joints
 from .ik import IKResult, arm_q_of_demo, ik_first_pose, q0_from_demo, solve_ik
 from .kinematics import link_poses, tool_jacobians, tool_poses
 from .meshes import LinkMesh, load_meshes
@@ -42,7 +43,7 @@ from .surface import RobotSurface, posed_robot_gaussians, robot_surface
 __all__ = [
     "ArmCollisions", "CollisionPoints", "Feasibility", "IKResult", "LinkMesh", "PRESETS", "PoseOptions", "REASONS",
     "Robot", "RobotBody", "RobotOptions", "RobotSurface", "arm_collisions", "arm_collisions_from_density", "arm_q_of_demo",
-    "check_feasibility", "collision_points", "ik_first_pose", "joint_speeds", "link_poses", "load_meshes",
+    "check_feasibility", "collision_points", "hand_body", "hand_joints", "ik_first_pose", "joint_speeds", "link_poses", "load_meshes",
     "load_robot", "panda_options", "panda_urdf", "posed_collision_points", "posed_robot_gaussians",
     "q0_from_demo", "robot_preset", "robot_surface", "robot_surface_points", "solve_ik", "spot_arm_options", "spot_arm_urdf",
     "tool_jacobians", "tool_poses",

@@ -114,6 +114,12 @@ class RobotOptions:
         effector's field is inflated by ``avoid.ee_radius_m`` because it is queried at the
         gripper's centre; points *on* the arm's surface need only a small safety margin
         (:mod:`fte.joint_space` builds that field once per run from the same layers).
+    avoid_with_hand : bool
+        With obstacle avoidance on, the coupling keeps points on the hand and gripper (the links
+        rigid with the tool frame, :func:`fte.robot.hand_body`) clear of obstacles, not only the
+        tool point.
+    hand_spacing_m : float
+        Spacing of those points, m.
     """
 
     urdf: Annotated[str, Field(min_length=1)]
@@ -136,6 +142,8 @@ class RobotOptions:
     reject_arm_collisions: bool = False
     collision_points: Annotated[int, Field(ge=1, le=100_000)] = 512
     collision_margin_m: Annotated[float, Field(ge=0, le=0.2)] = 0.005
+    avoid_with_hand: bool = True
+    hand_spacing_m: Annotated[float, Field(gt=0.002, le=0.5)] = 0.03
 
     @field_validator("gripper_joints", mode="before")
     @classmethod

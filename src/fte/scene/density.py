@@ -1191,6 +1191,28 @@ class DensityField:
             out[li] = m[..., :3, :] if m.ndim == 3 else m[None, :3, :]
         return out
 
+    def layer_boxes(self) -> np.ndarray:
+        """(L, 2, 3) float64 min and max corner of each layer's support in its own frame, m.
+
+        A point outside a layer's box sees none of its Gaussians (the union of its grid levels,
+        which include the cutoff). A layer with oversized Gaussians (evaluated everywhere) gets an
+        infinite box; an empty layer an empty one (min > max).
+        """
+        out = np.empty((len(self.names), 2, 3))
+        out[:, 0], out[:, 1] = np.inf, -np.inf
+        for li, b in enumerate(self.layer_i):
+            if b[7] > b[6]:
+                out[li, 0], out[li, 1] = -np.inf, np.inf
+                continue
+            for g in range(b[8], b[9]):
+                if self.grids[g, 4:7].min() <= 0:
+                    continue
+                h = 1.0 / self.inv_cells[g]
+                lo = self.grids[g, 1:4] * h
+                out[li, 0] = np.minimum(out[li, 0], lo)
+                out[li, 1] = np.maximum(out[li, 1], lo + self.grids[g, 4:7] * h)
+        return out
+
     def kernel_args(self) -> tuple:
         """Arguments for :func:`field_density_at`, in this order:
 

@@ -13,7 +13,7 @@ from ..config import TaskConfig
 from ..motion.perturb import PerturbSpec
 from ..plan import SegmentPlan, TaskPlan
 
-__all__ = ["plan_task", "perturb_spec", "wrist_offset"]
+__all__ = ["plan_task", "perturb_spec", "wrist_offset", "task_hand"]
 
 
 def perturb_spec(cfg: TaskConfig) -> PerturbSpec:
@@ -33,6 +33,22 @@ def wrist_offset(cfg: TaskConfig):
         if c.mount == "wrist" and c.pose is not None:
             return c.pose.matrix()
     return None
+
+
+def task_hand(cfg: TaskConfig):
+    """The hand points the obstacle coupling keeps clear (:func:`fte.robot.hand_body`), or None
+    without a robot, without avoidance or with ``robot.avoid_with_hand: false``.
+
+    The points sit ``avoid.ee_radius_m - robot.collision_margin_m`` inside the hand's surface (the
+    coupling's field is inflated by the former, the arm's collision check by the latter).
+    """
+    if cfg.robot is None or not cfg.robot.avoid_with_hand or not cfg.avoid.enabled:
+        return None
+    from ..robot import hand_body
+    from .robot import task_robot
+
+    inset = max(0.0, cfg.avoid.ee_radius_m - cfg.robot.collision_margin_m)
+    return hand_body(task_robot(cfg), spacing_m=cfg.robot.hand_spacing_m, inset_m=inset)
 
 
 def plan_task(cfg: TaskConfig) -> TaskPlan:
@@ -62,4 +78,5 @@ def plan_task(cfg: TaskConfig) -> TaskPlan:
         num_demos=cfg.synth.num_demos,
         seed=cfg.synth.seed,
         batch_size=cfg.synth.batch_size,
+        hand=task_hand(cfg),
     )
