@@ -40,7 +40,8 @@ the goal, :math:`w^{hand}_{goal} = \sigma((d - r) / r)`: there the hand may touc
 touches, and the tool must still get there. The return term is down-weighted by the larger of the
 two gates. The points sit inside the hand by the field's inflation less the arm's collision
 margin, so a point at the threshold is a hand surface at about that margin from the obstacle.
-Layers whose support box the hand's bounding sphere (grown by the lookahead) misses are skipped.
+Layers whose support box the hand's bounding sphere (grown by the lookahead) misses are skipped,
+and the hand's channel is evaluated at the output samples only and held over the sub-steps.
 
 The bounded return-to-reference term pulls back to the nominal (obstacle-free, phase-indexed)
 rollout once clear:
@@ -438,9 +439,11 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
     for i in nb.prange(n_demo):
         hb = np.empty((max(n_hand, 1), 3))  # the hand's points at this step, world axes
         act_h = np.empty(active.shape[0], dtype=np.bool_)
-        grad_h = np.empty(3)
+        grad_h = np.zeros(3)
         use_hand = False
         lv = 0
+        r_hand = 0.0
+        r_bh = 0.0
         z = np.empty(3)
         v = np.empty(3)
         zr = np.empty(3)  # the nominal (uncoupled) rollout, integrated alongside as the reference
@@ -471,11 +474,15 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             grad[0] = 0.0
             grad[1] = 0.0
             grad[2] = 0.0
-            grad_h[0] = 0.0
-            grad_h[1] = 0.0
-            grad_h[2] = 0.0
-            use_hand = False
-            if n_hand > 1:
+            # The hand's channel is evaluated at the output samples (where its orientation is
+            # given) and held over the sub-steps between them.
+            fresh = k % sub == 0
+            if fresh:
+                grad_h[0] = 0.0
+                grad_h[1] = 0.0
+                grad_h[2] = 0.0
+                use_hand = False
+            if fresh and n_hand > 1:
                 js = k // sub
                 lv = hand_level[js]
                 # Layers within reach of the hand (its sphere grown by the lookahead); the rest are
@@ -495,10 +502,11 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
                                         + hand_rot[i, js, a, 2] * hand_pts[lv, b, 2])
             r_now = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
                                active, i, px, py, pz, body, grad, power)
-            r_hand = 0.0
-            if use_hand:
-                r_hand = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
-                                    act_h, i, px, py, pz, hb[1:n_hand], grad_h, power)
+            if fresh:
+                r_hand = 0.0
+                if use_hand:
+                    r_hand = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f,
+                                        poses, act_h, i, px, py, pz, hb[1:n_hand], grad_h, power)
             if k % sub == 0:
                 j = k // sub
                 rho_out[i, j] = max(r_now, r_hand)
@@ -511,14 +519,15 @@ def _avoid_kernel(phi, g0, g1, forcing, blend_f, delta, s_map, goal, y0, v0, tau
             if k == n_fine - 1:
                 break
             r_b = r_now
-            r_bh = r_hand
+            if fresh:
+                r_bh = r_hand
             if speed > 1e-6:
                 d = min(speed * la_s, la_max) / speed
                 r_la = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
                                   active, i, px + yd0 * d, py + yd1 * d, pz + yd2 * d, body, grad, power)
                 if r_la > r_b:
                     r_b = r_la
-                if use_hand:
+                if fresh and use_hand:
                     r_la = _body_eval(params, cell_start, items, oversized, grids, inv_cells, layer_i, layer_f, poses,
                                       act_h, i, px + yd0 * d, py + yd1 * d, pz + yd2 * d, hb[1:n_hand], grad_h, power)
                     if r_la > r_bh:

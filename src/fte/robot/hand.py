@@ -47,7 +47,7 @@ def _farthest_points(p: np.ndarray, spacing: float, first: int = 0) -> np.ndarra
         d = np.minimum(d, np.linalg.norm(p - p[k], axis=1))
 
 
-def hand_body(robot: Robot, *, spacing_m: float = 0.03, inset_m: float = 0.015,
+def hand_body(robot: Robot, *, spacing_m: float = 0.045, inset_m: float = 0.015,
               levels: tuple[float, ...] = (0.0, 0.5, 1.0), n_samples: int = 6000, seed: int = 0) -> HandBody:
     """Points on the hand and gripper in fte's tool frame (cached on the robot per arguments).
 

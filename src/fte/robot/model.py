@@ -143,7 +143,7 @@ class RobotOptions:
     collision_points: Annotated[int, Field(ge=1, le=100_000)] = 512
     collision_margin_m: Annotated[float, Field(ge=0, le=0.2)] = 0.005
     avoid_with_hand: bool = True
-    hand_spacing_m: Annotated[float, Field(gt=0.002, le=0.5)] = 0.03
+    hand_spacing_m: Annotated[float, Field(gt=0.002, le=0.5)] = 0.045
 
     @field_validator("gripper_joints", mode="before")
     @classmethod
