@@ -20,7 +20,8 @@ pytest.importorskip("pinocchio")
 def test_icp_recovers_a_known_sim3_of_a_robot_splat():
     r = load_robot(spot_arm_options())
     q = np.array([0.3, -1.0, 1.6, 0.4, 0.7, 1.0])
-    splat = posed_robot_gaussians(r, q, 0.3, surface=robot_surface(r, spacing_m=0.006, seed=5))
+    # a capture's Gaussians lie on the surface: the discs without their inset
+    splat = posed_robot_gaussians(r, q, 0.3, surface=robot_surface(r, spacing_m=0.006, seed=5, inset_ratio=0.0))
     true = Sim3(0.7, Rotation.from_rotvec([0.3, -0.2, 0.9]).as_matrix(), np.array([0.4, -1.2, 0.3]))
     capture = transform_scene(splat, true.inverse())  # the capture frame: robot frame moved by true^-1
     target = robot_surface_points(r, q, 0.3, n_points=15_000, seed=1)

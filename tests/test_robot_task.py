@@ -267,7 +267,9 @@ def test_align_to_the_robot_through_the_cli(tmp_path):
     p = _task(tmp_path)
     robot = task_robot(load_config(p))
     q = np.array([0.3, -1.0, 1.6, 0.4, 0.7, 1.0])
-    splat = posed_robot_gaussians(robot, q, 0.0, surface=robot_surface(robot, spacing_m=0.006, seed=5))
+    # a capture's Gaussians lie on the surface: the discs without their inset
+    splat = posed_robot_gaussians(robot, q, 0.0,
+                                  surface=robot_surface(robot, spacing_m=0.006, seed=5, inset_ratio=0.0))
     true = Sim3(0.8, Rotation.from_rotvec([0.2, -0.3, 0.7]).as_matrix(), np.array([0.3, -0.9, 0.2]))
     write_ply(tmp_path / "scan.ply", transform_scene(splat, true.inverse()))
     out = tmp_path / "scan.align.json"

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import input_error
 from .model import Robot, _import_pinocchio
 
-__all__ = ["LinkMesh", "load_meshes", "read_obj", "sample_surface"]
+__all__ = ["LinkMesh", "load_meshes", "read_obj", "sample_surface", "triangle_points"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +46,25 @@ class LinkMesh:
         """(F, 3, 3) triangle corners in the joint frame, m."""
         v = self.vertices @ self.joint_from_mesh[:3, :3].T + self.joint_from_mesh[:3, 3]
         return v[self.faces]
+
+    def corner_normals(self) -> np.ndarray:
+        """(F, 3, 3) unit smooth normals at the triangle corners, joint frame: the area-weighted sum
+        of the face normals around each vertex (vertices at the same position are one vertex, as
+        OBJ exports split them per material), the face's own normal where that sum vanishes."""
+        t = self.triangles()
+        cr = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # |cr| = 2 area
+        _, weld = np.unique(self.vertices, axis=0, return_inverse=True)
+        f = weld.reshape(-1)[self.faces]
+        acc = np.zeros((len(self.vertices), 3))
+        mag = np.zeros(len(self.vertices))
+        fa = np.linalg.norm(cr, axis=1)
+        for k in range(3):
+            np.add.at(acc, f[:, k], cr)
+            np.add.at(mag, f[:, k], fa)
+        n, ln = acc[f], np.linalg.norm(acc, axis=1)[f][..., None]  # (F, 3, 3), (F, 3, 1)
+        own = np.broadcast_to((cr / np.where(fa > 0, fa, 1.0)[:, None])[:, None, :], n.shape)
+        # a sum that (nearly) cancels: faces on both sides of a sheet share the vertex
+        return np.where(ln > 1e-6 * mag[f][..., None], n / np.where(ln > 0, ln, 1.0), own)
 
 
 def _read_mtl(path: Path) -> dict[str, np.ndarray]:
@@ -257,13 +276,28 @@ def sample_surface(meshes, n_points: int, seed: int = 0, links: tuple[str, ...] 
     area = 0.5 * np.linalg.norm(cr, axis=1)
     keep = area > 0
     T, J, C, M, cr, area = T[keep], J[keep], C[keep], M[keep], cr[keep], area[keep]
-    rng = np.random.default_rng(seed)
-    cdf = np.cumsum(area)
-    k = np.searchsorted(cdf, rng.random(n_points) * cdf[-1], side="right")
-    k = np.minimum(k, len(area) - 1)
-    u, v = rng.random(n_points), rng.random(n_points)
-    flip = u + v > 1
-    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+    k, u, v = triangle_points(area, n_points, np.random.default_rng(seed))
     p = T[k, 0] + u[:, None] * (T[k, 1] - T[k, 0]) + v[:, None] * (T[k, 2] - T[k, 0])
     nrm = cr[k] / (2 * area[k])[:, None]
     return J[k], p, nrm, C[k], M[k]
+
+
+def triangle_points(area: np.ndarray, n_points: int, rng: np.random.Generator):
+    """Area-weighted uniform random points on triangles, as triangle index and barycentrics.
+
+    Parameters
+    ----------
+    area : (F,) float64, triangle areas (> 0)
+    n_points : int
+    rng : numpy Generator (draws: the triangles, then ``u``, then ``v``)
+
+    Returns
+    -------
+    k : (P,) int64, triangle of each point
+    u, v : (P,) float64, the point is ``T[k, 0] + u (T[k, 1] - T[k, 0]) + v (T[k, 2] - T[k, 0])``
+    """
+    cdf = np.cumsum(area)
+    k = np.minimum(np.searchsorted(cdf, rng.random(n_points) * cdf[-1], side="right"), len(area) - 1)
+    u, v = rng.random(n_points), rng.random(n_points)
+    flip = u + v > 1
+    return k, np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)

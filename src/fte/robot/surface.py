@@ -1,11 +1,27 @@
 """The robot's visual meshes as surface Gaussians, posed per frame by forward kinematics.
 
-Once per robot: area-weighted random points on each link's visual meshes (``default_rng(seed)``),
-about ``spacing_m`` apart on average, each a flat disc (standard deviation ``0.5 spacing`` along the
-surface, ``0.1 spacing`` along the face normal) coloured from the MTL material of its face, else the
-URDF material colour. Per frame, :func:`posed_robot_gaussians` moves each link's discs by its joint's
-pose (the gripper joints follow fte's gripper value) and bakes the same half-Lambert light as the
-procedural scene objects (:mod:`fte.scene.procedural`) using the posed normals.
+Once per robot (:func:`robot_surface`), from the visual meshes less exact repeats (the Spot's
+``arm_link_hr0`` repeats ``arm_link_sh1`` without its MTL: two layers of discs, grey and yellow
+mixed): a blue-noise set of points about ``spacing_m`` apart (Poisson-disk selection of area-weighted
+random candidates, :mod:`fte.robot.poisson`; plain random points clump and leave holes a disc must
+be wide to close), each a flat disc along its face (standard deviation ``TANGENT_RATIO = 0.4``
+spacing along the surface, ``THICKNESS_RATIO = 0.1`` along the face normal), coloured from the MTL
+material of its face, else the URDF material colour. Each disc centre sits ``INSET_RATIO = 0.4``
+spacing under the surface along the smooth (vertex-interpolated) normal, at most half way to the
+nearest surface across the material (:mod:`fte.robot.nearest`), so thin walls keep their two sides.
+
+Why the inset: composited near-opaque discs that overlap (and stack up edge-on at a silhouette)
+reach alpha 0.5 outside the surface they sample, and the renderer's 0.3 px^2 screen-space dilation
+(as 3DGS) spreads that further; at the examples' scene camera (240x320, 1.3 m, 8 mm discs = 1.3 px)
+the splat silhouette was a 1-2 px rim wider than the mesh all round (all false positives, 2/3 of
+them within 1 px; IoU 0.86-0.90 against a z-buffer of the meshes). The inset moves the smooth
+silhouettes and the creases (where the smooth normal leans into the corner) in by about that rim;
+it is in units of the spacing, which is chosen for the camera (about 1.3 px), so it scales with
+the pixel: IoU 0.92-0.95 there, 0.96 at 0.65 m with the default 4 mm (tests/test_robot_surface.py).
+
+Per frame, :func:`posed_robot_gaussians` moves each link's discs by its joint's pose (the gripper
+joints follow fte's gripper value) and bakes the same half-Lambert light as the procedural scene
+objects (:mod:`fte.scene.procedural`) using the posed normals.
 """
 
 from __future__ import annotations
@@ -17,16 +33,24 @@ import numpy as np
 from ..errors import input_error
 from ..gaussians import SH_C0, GaussianScene
 from .kinematics import link_poses
-from .meshes import load_meshes, sample_surface
+from .meshes import load_meshes, triangle_points
 from .model import Robot
+from .nearest import facing_away_distance
+from .poisson import poisson_disk_count
 
-__all__ = ["RobotSurface", "robot_surface", "posed_robot_gaussians", "place_surface", "TANGENT_RATIO", "THICKNESS_RATIO"]
+__all__ = ["INSET_RATIO", "TANGENT_RATIO", "THICKNESS_RATIO", "RobotSurface", "place_surface", "posed_robot_gaussians",
+           "robot_surface"]
 
-#: Disc standard deviation along the surface / mean spacing (no holes at alpha 0.5 in the
-#: silhouette test; larger values only widen the rim at sharp edges).
-TANGENT_RATIO = 0.5
+#: Disc standard deviation along the surface / mean spacing.
+TANGENT_RATIO = 0.4
 #: Disc standard deviation along the normal / mean spacing.
 THICKNESS_RATIO = 0.1
+#: Depth of the disc centres under the surface, along its smooth normal / mean spacing.
+INSET_RATIO = 0.4
+#: Random candidates per kept disc for the Poisson-disk selection.
+OVERSAMPLE = 8
+#: First Poisson-disk radius / mean spacing (about the radius that keeps ``area / spacing^2``).
+_RADIUS0 = 0.71
 #: Light direction of the baked shading (task frame): from above, on the robot's side.
 LIGHT = np.array([-0.5, -0.3, 1.0]) / np.linalg.norm([-0.5, -0.3, 1.0])
 
@@ -72,34 +96,85 @@ def _quats_from_z(n: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def robot_surface(robot: Robot, spacing_m: float = 0.004, seed: int = 0, opacity: float = 0.98) -> RobotSurface:
+def _distinct_meshes(meshes):
+    """The meshes less exact repeats: a mesh whose triangles (to 1 um) equal an earlier mesh's on the
+    same joint frame adds nothing to the surface but a second layer of discs."""
+    seen, out = set(), []
+    for m in meshes:
+        t = np.round(m.triangles() * 1e6).astype(np.int64)  # (F, 3, 3)
+        # canonical: corners of each triangle in lexicographic order, then the triangles
+        t = np.take_along_axis(t, np.lexsort((t[..., 2], t[..., 1], t[..., 0]))[..., None], axis=1).reshape(-1, 9)
+        t = t[np.lexsort(t.T[::-1])]
+        key = (m.joint, t.shape, t.tobytes())
+        if key not in seen:
+            seen.add(key)
+            out.append(m)
+    return out
+
+
+def robot_surface(robot: Robot, spacing_m: float = 0.004, seed: int = 0, opacity: float = 0.98,
+                  inset_ratio: float = INSET_RATIO) -> RobotSurface:
     """Sample the visual meshes into surface Gaussians (cached on the robot per arguments).
 
     Parameters
     ----------
     spacing_m : float, m
-        Mean distance between neighbouring discs: ``G = total visual area / spacing^2``.
+        Mean distance between neighbouring discs: ``G ~ total visual area / spacing^2`` (within
+        0.5 %). Choose it about 1.3 pixels at the distance the arm is seen from (8 mm for the
+        examples' scene camera, 240x320 at 1.3 m); the inset (:data:`INSET_RATIO`) assumes so.
     seed : int
+        Seed of the candidate points (``default_rng(seed)``).
     opacity : float, 0..1
+    inset_ratio : float, >= 0
+        Depth of the disc centres under the surface / ``spacing_m`` (:data:`INSET_RATIO`); 0 puts
+        them on the surface, as a capture's Gaussians of the robot would be (a stand-in capture).
     """
     if not spacing_m > 0:
         raise input_error("robot_surface", "spacing_m", f"expected > 0, got {spacing_m!r}")
     if not 0 < opacity <= 1:
         raise input_error("robot_surface", "opacity", f"expected 0 < opacity <= 1, got {opacity!r}")
-    key = ("surface", float(spacing_m), int(seed), float(opacity))
+    if not inset_ratio >= 0:
+        raise input_error("robot_surface", "inset_ratio", f"expected >= 0, got {inset_ratio!r}")
+    key = ("surface", float(spacing_m), int(seed), float(opacity), float(inset_ratio))
     if key in robot._cache:
         return robot._cache[key]
-    meshes = load_meshes(robot, "visual")
-    area = 0.0
-    for m in meshes:
-        t = m.triangles()
-        area += 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
-    n = int(np.ceil(area / spacing_m ** 2))
-    joint, p, nrm, rgb, _ = sample_surface(meshes, n, seed)
-    s = TANGENT_RATIO * spacing_m
-    scales = np.tile([s, s, THICKNESS_RATIO * spacing_m], (len(p), 1))
-    surf = RobotSurface(joint=joint, means=p, normals=nrm, quats_wxyz=_quats_from_z(nrm), scales=scales,
-                        opacities=np.full(len(p), float(opacity)), rgb=rgb, spacing_m=float(spacing_m))
+    meshes = _distinct_meshes(load_meshes(robot, "visual"))
+    if meshes:
+        T = np.concatenate([m.triangles() for m in meshes])
+        CN = np.concatenate([m.corner_normals() for m in meshes])
+        J = np.concatenate([np.full(len(m.faces), m.joint, np.int64) for m in meshes])
+        C = np.concatenate([m.face_rgb for m in meshes])
+    else:
+        T, CN, J, C = np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3))
+    cr = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    ok = area > 0
+    T, CN, J, C, cr, area = T[ok], CN[ok], J[ok], C[ok], cr[ok], area[ok]
+    n = int(np.ceil(area.sum() / spacing_m ** 2))
+    if n == 0:
+        z = np.zeros((0, 3))
+        surf = RobotSurface(joint=np.zeros(0, np.int64), means=z, normals=z, quats_wxyz=np.zeros((0, 4)), scales=z,
+                            opacities=np.zeros(0), rgb=z, spacing_m=float(spacing_m))
+        robot._cache[key] = surf
+        return surf
+    k, u, v = triangle_points(area, OVERSAMPLE * n, np.random.default_rng(seed))
+    p = T[k, 0] + u[:, None] * (T[k, 1] - T[k, 0]) + v[:, None] * (T[k, 2] - T[k, 0])
+    nrm = cr[k] / (2 * area[k])[:, None]
+    keep = poisson_disk_count(p, nrm, J[k], n, radius0=_RADIUS0 * spacing_m)
+    k, u, v, p, nrm = k[keep], u[keep], v[keep], p[keep], nrm[keep]
+    smooth = (1 - u - v)[:, None] * CN[k, 0] + u[:, None] * CN[k, 1] + v[:, None] * CN[k, 2]
+    smooth /= np.linalg.norm(smooth, axis=1, keepdims=True).clip(1e-300)
+    # at most half the distance to the nearest surface across the material (a triangle facing
+    # away), so the centre stays nearer its own face: a thin wall's two faces keep their sides
+    depth = inset_ratio * spacing_m
+    if depth > 0:
+        across = facing_away_distance(p, smooth, J[k], T, J, max_d=2 * depth)
+        depth = np.minimum(depth, 0.5 * across)[:, None]
+    means = p - depth * smooth
+    t = TANGENT_RATIO * spacing_m
+    scales = np.tile([t, t, THICKNESS_RATIO * spacing_m], (len(p), 1))
+    surf = RobotSurface(joint=J[k], means=means, normals=nrm, quats_wxyz=_quats_from_z(nrm), scales=scales,
+                        opacities=np.full(len(p), float(opacity)), rgb=C[k], spacing_m=float(spacing_m))
     robot._cache[key] = surf
     return surf
 
