@@ -44,8 +44,9 @@ def gripper_model(cfg: TaskConfig) -> GripperModel:
     return GripperModel.from_splat(cfg.resolve(g.source), open_m=g.open_m, closed_m=g.closed_m)
 
 
-#: Disc spacing of the rendered robot's surface Gaussians, m (11k discs for the Spot Arm; 1.3 px at the
-#: examples' scene camera; 4 mm, 46k discs, doubles the render time, benchmarks/bench_robot.py).
+#: Disc spacing of the rendered robot's surface Gaussians, m (9.8k discs for the Spot Arm; 1.3 px at the
+#: examples' scene camera, what fte.robot.surface's inset assumes; 4 mm, 39k discs, +67 % render time
+#: instead of +24 %, benchmarks/bench_robot.py).
 ROBOT_SPACING_M = 0.008
 
 
