@@ -7,7 +7,9 @@
    push-pick-place and sweep also with the coupling on the tool point alone
    (``robot.avoid_with_hand: false``, the anchor of the hand's coupling) and without avoidance
    (``fte``), both with ``reject_arm_collisions: false`` so the rates are the first draw's.
-2. Render overhead: push-pick-place demo 0 rendered (both cameras, dataset rate, incremental CPU
+2. What the hand costs: fte-oa synthesis of 256 demos with the hand in the coupling and with the
+   tool point alone (the anchor), alternating in one process; medians and the ratio.
+3. Render overhead: push-pick-place demo 0 rendered (both cameras, dataset rate, incremental CPU
    renderer, a fresh renderer per run) with the arm (one part per link, its own gripper) and
    without (the procedural gripper), alternating in the same process; median CPU-seconds per
    frame and the ratio (anchor: without the arm).
@@ -70,6 +72,32 @@ def show(name, method, r, wall):
               f"(min clearance {a['ee_min_clearance']:.3f} / {b['ee_min_clearance']:.3f})")
 
 
+def hand_cost(repeats: int, demos: int):
+    from fte.config import load_config
+    from fte.examples import write_example
+    from fte.methods import synthesize_method
+    from fte.pipeline import prepare
+    from fte.task import build_task_scene, plan_task
+
+    print(f"Hand coupling cost, fte-oa, {demos} demos (medians of {repeats} alternating runs):")
+    for name in ("write-a", "push-pick-place", "sweep"):
+        cfg = load_config(write_example(name, tempfile.mkdtemp(), scene_assets=False))
+        _, model = prepare(cfg)
+        plan = plan_task(cfg)
+        scene = build_task_scene(cfg)
+        plans = {"hand": plan, "tool point": replace(plan, hand=None)}
+        synthesize_method("fte-oa", model, plan, 8, 0, scene=scene)  # compile
+        ts = {k: [] for k in plans}
+        for _ in range(repeats):
+            for k, p in plans.items():
+                t0 = time.perf_counter()
+                synthesize_method("fte-oa", model, p, demos, 0, scene=scene)
+                ts[k].append(time.perf_counter() - t0)
+        med = {k: statistics.median(v) for k, v in ts.items()}
+        print(f"  {name:16s} hand {med['hand']:.3f} s, tool point {med['tool point']:.3f} s, "
+              f"ratio {med['hand'] / med['tool point']:.2f}x")
+
+
 def render_overhead(repeats: int):
     from test_render_incremental import _episode
 
@@ -118,6 +146,7 @@ def main(argv=None) -> int:
     for name in ("push-pick-place", "sweep"):
         show(name + " tool pt", *stage(name, a.demos, reject_arm_collisions=False, avoid_with_hand=False))
         show(name + " no avoid", *stage(name, a.demos, method="fte", reject_arm_collisions=False))
+    hand_cost(a.repeats, a.demos)
     if not a.no_render:
         render_overhead(a.repeats)
     return 0

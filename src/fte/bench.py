@@ -6,13 +6,15 @@ can check any number), and is measured with the same metrics: DTW of position an
 the expert, goal error, collision rate and minimum clearance (tasks with a scene), writing error
 (tasks with a writing plane), and synthesis time per demo. ``DIR/bench.json`` holds all of it,
 ``DIR/bench.md`` a markdown table, ``DIR/plots/`` a bar chart per metric and an overlay of the
-paths of every method.
+paths of every method. As in the paper, the obstacle coupling of fte-oa acts on the tool point
+(with a robot, ``fte synth`` also steers its hand clear; the baselines have no hand).
 """
 
 from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -109,7 +111,9 @@ def run_bench(
     run_methods = [m for m in methods if not (m == "fte-oa" and scene is None)]
     results: dict = {"task": cfg.name, "num_demos": n, "seed": seed, "expert": str(cfg.expert_path),
                      "planner_obstacles": planner_obstacles, "methods": {}}
-    plan = plan_task(cfg)
+    # The paper's comparison: every method's obstacle model is the tool point (fte synth's fte-oa
+    # also keeps a robot's hand clear, see fte.robot.hand_body; the baselines have no hand).
+    plan = replace(plan_task(cfg), hand=None)
     batches = {}
     t_all = time.perf_counter()
     for m in run_methods:
