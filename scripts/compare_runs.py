@@ -2,7 +2,8 @@
 
 Runs ``fte synth`` for every built-in example (and each synthesis method) with fixed seeds, once
 with each source tree on ``PYTHONPATH``, then compares demos.h5 (every dataset, every attribute
-except wall times and paths) and, for the rendered run, dataset.zarr array by array.
+except wall times and paths) and, for the rendered runs (one unsharded, one in shards), dataset.zarr
+array by array and lerobot/ (every parquet row, every JSON file, every decoded video frame).
 
     python scripts/compare_runs.py --old /path/to/old/src --new src [--work DIR] [--render]
 
@@ -12,6 +13,7 @@ Exits 1 and lists the differences when any array differs.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -30,8 +32,10 @@ RUNS = [
     ("sweep", ["--num-demos", "3", "--seed", "2", "--no-render", "--method", "trajopt"]),
     ("write-a", ["--num-demos", "8", "--seed", "0", "--no-render", "--include-expert"]),
 ]
-RENDER_RUN = ("push-pick-place", ["--num-demos", "1", "--seed", "2", "--render", "--renderer", "cpu",
-                                  "--format", "dp-zarr"])
+RENDER_RUNS = [("push-pick-place", ["--num-demos", "1", "--seed", "2", "--render", "--renderer", "cpu",
+                                    "--format", "dp-zarr"]),
+               ("push-pick-place", ["--num-demos", "3", "--seed", "4", "--render", "--renderer", "cpu",
+                                    "--format", "dp-zarr", "--format", "lerobot", "--shard-size", "2"])]
 # Attributes that legitimately differ between two runs.
 VOLATILE = {"wall_time_s", "created", "fte_version", "source", "expert_file"}
 
@@ -89,6 +93,39 @@ def compare_zarr(a: Path, b: Path) -> list[str]:
     return diffs
 
 
+def _lerobot_items(root: Path) -> dict:
+    import av
+    import pyarrow.parquet as pq
+
+    out = {}
+    for p in sorted(q for q in root.rglob("*") if q.is_file()):
+        rel = str(p.relative_to(root))
+        if p.suffix == ".parquet":
+            out[rel] = pq.read_table(p).to_pylist()
+        elif p.suffix == ".json":
+            out[rel] = json.loads(p.read_text())
+        elif p.suffix == ".mp4":
+            with av.open(str(p)) as c:
+                out[rel] = np.stack([f.to_ndarray(format="rgb24") for f in c.decode(video=0)])
+            out[rel + " (bytes)"] = p.read_bytes()
+        else:
+            out[rel] = p.read_bytes()
+    return out
+
+
+def compare_lerobot(a: Path, b: Path) -> list[str]:
+    if not (a.exists() and b.exists()):
+        return [f"lerobot/: only in {'old' if a.exists() else 'new'}"]
+    ia, ib = _lerobot_items(a), _lerobot_items(b)
+    diffs = [f"lerobot/{k}: only in {'old' if k in ia else 'new'}" for k in sorted(set(ia) ^ set(ib))]
+    for k in sorted(set(ia) & set(ib)):
+        va, vb = ia[k], ib[k]
+        same = np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb
+        if not same:
+            diffs.append(f"lerobot/{k}: differs")
+    return diffs
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", required=True, help="src folder of the reference checkout")
@@ -97,7 +134,7 @@ def main() -> int:
     ap.add_argument("--render", action="store_true", help="also compare one rendered run with a zarr")
     a = ap.parse_args()
     work = Path(a.work or tempfile.mkdtemp(prefix="fte-compare-"))
-    runs = RUNS + ([RENDER_RUN] if a.render else [])
+    runs = RUNS + (RENDER_RUNS if a.render else [])
     bad = 0
     for i, (ex, args) in enumerate(runs):
         outs = {}
@@ -107,6 +144,8 @@ def main() -> int:
         d = compare_h5(outs["old"] / "demos.h5", outs["new"] / "demos.h5")
         if (outs["old"] / "dataset.zarr").exists():
             d += compare_zarr(outs["old"] / "dataset.zarr", outs["new"] / "dataset.zarr")
+        if (outs["old"] / "lerobot").exists() or (outs["new"] / "lerobot").exists():
+            d += compare_lerobot(outs["old"] / "lerobot", outs["new"] / "lerobot")
         with h5py.File(outs["new"] / "demos.h5", "r") as f:
             n_arrays = sum(1 for _ in _walk(f))
         status = "identical" if not d else f"{len(d)} differences"

@@ -2,8 +2,10 @@
 
 Demos are streamed one at a time: each is resampled to the dataset rate when it is rendered or
 exported, rendered, and appended to every open writer, so memory does not grow with the number
-of demos. Every writer writes to a temporary name and renames on success; if anything fails (or
-the run is interrupted) all of them are aborted and nothing that looks finished is left.
+of demos. The writes of a demo run in one background thread (:mod:`fte.io.background`: the
+same calls in the same order) while the next demo renders; at most two demos' images wait.
+Every writer writes to a temporary name and renames on success; if anything fails (or the run
+is interrupted) all of them are aborted and nothing that looks finished is left.
 
 Each camera has one dataset key (``cameras[i].key``, default ``images_<i>``): demos.h5
 ``obs/<key>``, zarr ``data/rgb_<key>``; LeRobot names its video ``observation.images.<name>``.
@@ -28,6 +30,7 @@ from ..config import TaskConfig
 from ..demo import Demo
 from ..errors import FteError
 from ..io.actions import actions_from_poses, convention_attrs
+from ..io.background import BackgroundWriter
 from ..io.episode import Episode, resample_episode
 from ..io.teleop_h5 import TeleopH5Writer
 from ..methods import SynthResult
@@ -142,6 +145,20 @@ def _stage(stack: contextlib.ExitStack, writer, staged: list | None):
     return writer
 
 
+def _write_demo(h5, zw, lw, sink, index: int, ep_in: dict | None, ep: Episode | None, h5_args: tuple,
+                h5_kw: dict) -> None:
+    """Every write of one demo, in the order the writers have always seen: the shard's sink, the
+    zarr, the LeRobot dataset (with ``ep``, the resampled episode), then demos.h5."""
+    if ep is not None:
+        if sink is not None:
+            sink(index, ep_in, ep.images)
+        if zw is not None:
+            zw.add_episode(ep)
+        if lw is not None:
+            lw.add_episode(ep)
+    h5.add_demo(*h5_args, **h5_kw)
+
+
 def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: OutputPlan, *, scene=None,
                   reporter=None, staged: list | None = None, sink=None) -> dict:
     """Stream every demo of ``res`` into demos.h5 and the requested datasets.
@@ -215,6 +232,9 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             h5.add(expert, key="demo_0", attrs={"fte_expert": True},
                    actions=actions_from_poses(expert.pos, expert.quat_xyzw, expert.gripper, **conv))
             offset = 1
+        # Entered last, so left first: its writes are done (or dropped) before any writer is
+        # finished or aborted; an exception of a write is raised here and aborts every writer.
+        bg = stack.enter_context(BackgroundWriter(depth=1))
         for i in range(n):
             idx = int(res.perturbations.index[i])
             attrs = {
@@ -255,16 +275,12 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                 ep_in = dict(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g, joints=jq, joint_names=joint_names,
                              task=task_text, attrs={"fte_index": idx}, rot6d=oc.rot6d, action_kind=oc.action)
                 ep = Episode(images={c: frames[c] for c in cams} if renderer is not None else {}, **ep_in)
-                if sink is not None:
-                    sink(idx, ep_in, ep.images)
-                if zw is not None:
-                    zw.add_episode(ep)
-                if lw is not None:
-                    lw.add_episode(ep)
             attrs["fte_segment_bounds"] = np.asarray(bounds, dtype=np.int64)
             act = ep.actions if resample else actions_from_poses(p, q, g, **conv)
-            h5.add_demo(f"demo_{i + offset}", t, p, q, g, attrs=attrs, marks=bounds[1:-1], images=images or None,
-                        joints=jq, actions=act)
+            # written in the writer thread while the next demo renders
+            bg.submit(_write_demo, h5, zw, lw, sink, idx, ep_in if resample else None, ep if resample else None,
+                      (f"demo_{i + offset}", t, p, q, g),
+                      {"attrs": attrs, "marks": bounds[1:-1], "images": images or None, "joints": jq, "actions": act})
             if bar is not None:
                 bar.update(1)
     if bar is not None:
