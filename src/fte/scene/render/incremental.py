@@ -188,6 +188,12 @@ class _StaticView:
     depth: np.ndarray
     keys: tuple | None = None
     mask: np.ndarray | None = None  # (n_tiles,) int64: change bits of the parts in each tile
+    # per tile, the compositing state after its first ck_pos static entries (-1: none), see
+    # _composite_tile_ckpt; (n_tiles,), (n_tiles, 7 * 256), (n_tiles, 16), (n_tiles,)
+    ck_pos: np.ndarray | None = None
+    ck_st: np.ndarray | None = None
+    ck_live: np.ndarray | None = None
+    ck_rem: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -199,8 +205,9 @@ def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask,
 
     ``zs_s``: the view depth of each static list entry; ``bits_d``, ``z_d`` (m_d,): the change
     bit and depth of each depth-sorted part record. Returns the tiles' bit masks this frame, the
-    dirty tiles, and (tile_start (n_tiles + 1,), lists) over the records (static at 0..m_s, the
-    parts' after), empty for clean tiles.
+    dirty tiles, (tile_start (n_tiles + 1,), lists) over the records (static at 0..m_s, the
+    parts' after), empty for clean tiles, and ``first`` (n_tiles,): how many of a dirty tile's
+    entries come before its first part entry (they are its first static entries, in order).
     """
     n_tiles = ts_s.shape[0] - 1
     cur = np.zeros(n_tiles, np.int64)
@@ -222,11 +229,20 @@ def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask,
     for t in range(n_tiles):
         tile_start[t + 1] += tile_start[t]
     lists = np.empty(tile_start[n_tiles], np.int32)
+    first = np.zeros(n_tiles, np.int64)
     for i in range(nd):
         t = dirty[i]
         a, ae = ts_s[t], ts_s[t + 1]
         b, be = ts_d[t], ts_d[t + 1]
         o = tile_start[t]
+        if b == be:  # no part here: every entry is static
+            first[t] = ae - a
+        else:
+            while a < ae and zs_s[a] <= z_d[lists_d[b]]:  # the static entries in front of every part's
+                lists[o] = lists_s[a]
+                a += 1
+                o += 1
+            first[t] = o - tile_start[t]
         while a < ae and b < be:
             ja = lists_s[a]
             jb = lists_d[b] + m_s
@@ -246,7 +262,7 @@ def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask,
             lists[o] = lists_d[b] + m_s
             b += 1
             o += 1
-    return cur, dirty[:nd], tile_start, lists
+    return cur, dirty[:nd], tile_start, lists, first
 
 
 @njit(cache=True)
@@ -358,29 +374,40 @@ def _add_gaussian(st, q0, q1, lx0, lx1, op, cr, cg, cb, z):
     return nstop
 
 
-@njit(cache=True)
-def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
-                          out_rgb, out_alpha, out_depth):
-    """:func:`fte.scene.render.cpu._composite_tile`, bit for bit, with the per-pixel work of each
-    Gaussian done by :func:`_add_gaussian` (vectorised) instead of a branchy scalar loop.
+@njit(cache=True, inline="always")
+def _tile_frame(t, width, height, tiles_x):
+    """Pixel rectangle of tile ``t``: x0, y0, x1, y1 (exclusive), width, height."""
+    ty, tx = t // tiles_x, t % tiles_x
+    x0, y0 = tx * _L, ty * _L
+    x1, y1 = min(x0 + _L, width), min(y0 + _L, height)
+    return x0, y0, x1, y1, x1 - x0, y1 - y0
+
+
+@njit(cache=True, inline="always")
+def _tile_start_state(tw, th):
+    """A fresh tile state (nothing composited): ``st``, ``live`` (bit ``x - x0`` of ``live[row]``
+    set while that pixel still composites) and the number of live pixels."""
+    st = np.zeros(7 * _P)
+    st[_S_T:_S_T + _P] = 1.0
+    for r in range(th):
+        st[_S_V + r * _L:_S_V + r * _L + tw] = 1.0
+    live = np.full(_L, (np.int64(1) << tw) - 1)
+    return st, live, tw * th
+
+
+@njit(cache=True, inline="always")
+def _composite_entries(st, live, remaining, k0, k1, lists, srec, sreci, x0, y0, x1, y1, tw):
+    """Composite the Gaussians ``lists[k0:k1]`` into a tile's state (front to back), the
+    per-Gaussian step of :func:`_composite_tile_lanes`; returns the pixels still live.
 
     The Gaussian factors of a row are formed by the same recurrence, in the same order, from the
     same starting values (the first row with a live pixel in the box, as there), so every pixel
     sees the same numbers; pixels of the box's rows outside its columns, or already stopped, are
     computed and thrown away instead of skipped.
     """
-    ty, tx = t // tiles_x, t % tiles_x
-    x0, y0 = tx * _L, ty * _L
-    x1, y1 = min(x0 + _L, width), min(y0 + _L, height)
-    tw, th = x1 - x0, y1 - y0
-    st = np.zeros(7 * _P)
-    st[_S_T:_S_T + _P] = 1.0
-    for r in range(th):
-        st[_S_V + r * _L:_S_V + r * _L + tw] = 1.0
-    # bit (x - x0) of live[row] is set while that pixel is still compositing
-    live = np.full(th, (np.int64(1) << tw) - 1)
-    remaining = tw * th
-    for k in range(tile_start[t], tile_start[t + 1]):
+    if remaining == 0:
+        return remaining
+    for k in range(k0, k1):
         j = lists[k]
         bx0, bx1, by0, by1 = _unpack_box(sreci[j, _R_BX], sreci[j, _R_BY])
         gy0, gy1 = max(by0, y0), min(by1, y1 - 1)
@@ -454,6 +481,12 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
                 live[r] = lv
             if remaining == 0:
                 break
+    return remaining
+
+
+@njit(cache=True, inline="always")
+def _tile_write(st, x0, y0, x1, y1, bg, out_rgb, out_alpha, out_depth):
+    """A tile's pixels from its state: colour over the background, alpha, expected depth."""
     for py in range(y0, y1):
         for px in range(x0, x1):
             p = (py - y0) * _L + (px - x0)
@@ -464,6 +497,18 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
             out_rgb[py, px, 2] = st[_S_B + p] + tt * bg[2]
             out_alpha[py, px] = a
             out_depth[py, px] = st[_S_Z + p] / a if a > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
+                          out_rgb, out_alpha, out_depth):
+    """:func:`fte.scene.render.cpu._composite_tile`, bit for bit, with the per-pixel work of each
+    Gaussian done by :func:`_add_gaussian` (vectorised) instead of a branchy scalar loop
+    (:func:`_composite_entries`)."""
+    x0, y0, x1, y1, tw, th = _tile_frame(t, width, height, tiles_x)
+    st, live, remaining = _tile_start_state(tw, th)
+    _composite_entries(st, live, remaining, tile_start[t], tile_start[t + 1], lists, srec, sreci, x0, y0, x1, y1, tw)
+    _tile_write(st, x0, y0, x1, y1, bg, out_rgb, out_alpha, out_depth)
 
 
 @njit(cache=True, parallel=True)
@@ -484,6 +529,70 @@ def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_
                 break
             _composite_tile_lanes(tiles[order[i]], tile_start, lists, srec, sreci, width, height, tiles_x,
                                   bg, out_rgb, out_alpha, out_depth)
+
+
+#: A tile keeps a checkpoint of its state only after this many static entries (a shorter prefix
+#: costs less to composite again than to copy).
+_CK_MIN = 64
+
+
+@njit(cache=True)
+def _composite_tile_ckpt(t, tile_start, lists, first, srec, sreci, width, height, tiles_x, bg,
+                         out_rgb, out_alpha, out_depth, ck_pos, ck_st, ck_live, ck_rem):
+    """:func:`_composite_tile_lanes` of a static camera's tile, resuming from the tile's checkpoint.
+
+    The first ``first[t]`` entries of the tile's merged list are its first static entries, in
+    the static list's order (nothing of a part comes before them), so the state after the first
+    ``c <= first[t]`` of them is the same in every frame of this camera pose: the checkpoint
+    (``ck_pos[t] = c``, the state ``ck_st[t]``, ``ck_live[t]``, ``ck_rem[t]``; ``c = -1``: none)
+    holds it, and compositing continues from it, with the same arithmetic on the same values as
+    from the start (same pixels, bit for bit). The checkpoint is (re)taken on the way, at
+    ``first - first // 8`` (slack for the part moving forward next frame), when there is none
+    usable or it lies more than a quarter of the prefix back.
+    """
+    x0, y0, x1, y1, tw, th = _tile_frame(t, width, height, tiles_x)
+    f = first[t]
+    k0 = tile_start[t]
+    c = ck_pos[t]
+    if 0 <= c <= f:
+        st = ck_st[t].copy()
+        live = ck_live[t].copy()
+        remaining = ck_rem[t]
+        take = f - c > max(_CK_MIN, f >> 2)
+    else:
+        st, live, remaining = _tile_start_state(tw, th)
+        c = 0
+        take = True
+    rec = f - (f >> 3)
+    if take and rec >= _CK_MIN:
+        remaining = _composite_entries(st, live, remaining, k0 + c, k0 + rec, lists, srec, sreci, x0, y0, x1, y1, tw)
+        ck_st[t, :] = st
+        ck_live[t, :] = live
+        ck_rem[t] = remaining
+        ck_pos[t] = rec
+        c = rec
+    _composite_entries(st, live, remaining, k0 + c, tile_start[t + 1], lists, srec, sreci, x0, y0, x1, y1, tw)
+    _tile_write(st, x0, y0, x1, y1, bg, out_rgb, out_alpha, out_depth)
+
+
+@njit(cache=True, parallel=True)
+def _composite_some_ckpt(tiles, tile_start, lists, first, srec, sreci, width, height, tiles_x, bg,
+                         out_rgb, out_alpha, out_depth, nthreads, ctr, ck_pos, ck_st, ck_live, ck_rem):
+    """:func:`_composite_some` by :func:`_composite_tile_ckpt` (each tile resumes from its checkpoint)."""
+    n = tiles.shape[0]
+    cost = np.empty(n, np.int64)
+    for i in range(n):
+        t = tiles[i]
+        c = ck_pos[t]
+        cost[i] = tile_start[t + 1] - tile_start[t] - (c if 0 <= c <= first[t] else 0)
+    order = np.argsort(-cost, kind="mergesort")
+    for _w in prange(max(1, min(nthreads, n))):
+        while True:
+            i = _fetch_add(ctr, 0, 1)
+            if i >= n:
+                break
+            _composite_tile_ckpt(tiles[order[i]], tile_start, lists, first, srec, sreci, width, height, tiles_x,
+                                 bg, out_rgb, out_alpha, out_depth, ck_pos, ck_st, ck_live, ck_rem)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -670,7 +779,9 @@ class IncrementalRenderer:
                            zs_s=np.ascontiguousarray(sreci.view(np.float32)[lists_s, _R_Z]),
                            rgb=np.empty((height, width, 3), np.float32),
                            alpha=np.empty((height, width), np.float32),
-                           depth=np.empty((height, width), np.float32))
+                           depth=np.empty((height, width), np.float32),
+                           ck_pos=np.full(n_tiles, -1, np.int64), ck_st=np.empty((n_tiles, 7 * _P)),
+                           ck_live=np.empty((n_tiles, _L), np.int64), ck_rem=np.zeros(n_tiles, np.int64))
 
     def _render_cached(self, view: _StaticView, arrays, bits, keys) -> RenderResult:
         width, height = view.width, view.height
@@ -694,12 +805,13 @@ class IncrementalRenderer:
                     changed |= np.int64(1) << min(i, _MAX_BITS)
         prev = view.mask if view.mask is not None else np.zeros(n_tiles, np.int64)
         srec_all = view.srec_all
-        cur, dirty, tile_start, lists = _plan_tiles(view.ts_s, view.lists_s, view.zs_s, ts_d, lists_d, bits[ids_d],
-                                                    np.ascontiguousarray(sreci_d.view(np.float32)[:, _R_Z]), m_s,
-                                                    prev, changed, first)
+        cur, dirty, tile_start, lists, n_front = _plan_tiles(
+            view.ts_s, view.lists_s, view.zs_s, ts_d, lists_d, bits[ids_d],
+            np.ascontiguousarray(sreci_d.view(np.float32)[:, _R_Z]), m_s, prev, changed, first)
         if len(dirty):
-            _composite_some(dirty, tile_start, lists, srec_all.view(np.float32), srec_all, width, height, tiles_x,
-                            self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3])
+            _composite_some_ckpt(dirty, tile_start, lists, n_front, srec_all.view(np.float32), srec_all, width,
+                                 height, tiles_x, self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3],
+                                 view.ck_pos, view.ck_st, view.ck_live, view.ck_rem)
         view.keys, view.mask = keys, cur
         self.last_dirty = len(dirty) / n_tiles  # share of tiles composited (diagnostics)
         return RenderResult(rgb=view.rgb.copy(), alpha=view.alpha.copy(), depth=view.depth.copy())
