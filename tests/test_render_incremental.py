@@ -96,6 +96,41 @@ def test_incremental_equals_full_render_static_and_moving_cameras(antialiased):
         assert ref.alpha.max() > 0.5
 
 
+def test_dirty_tiles_resume_from_checkpoints_and_equal_the_full_render():
+    """A part moving behind, through and in front of a dense static layer: a dirty tile resumes
+    from its checkpoint (the state after the static Gaussians in front of every part) when the
+    part stays behind it, and starts over when the part comes in front of it; every frame is the
+    full render's, bit for bit."""
+    rng = np.random.default_rng(5)
+    # a dense layer facing the camera (hundreds of entries per tile), and a few Gaussians behind it
+    layer = _random(rng, 4000, (0, 0, 0), 0.5, scale=(0.01, 0.04))
+    layer = GaussianScene(np.c_[layer.means[:, :2], rng.uniform(-0.05, 0.05, 4000)].astype(np.float32),
+                          layer.quats_wxyz, layer.scales, rng.uniform(0.02, 0.15, 4000).astype(np.float32), layer.sh)
+    back = _random(rng, 200, (0, 0, -0.4), 0.4)
+    static = GaussianScene.concat([layer, back])
+    blob = _random(rng, 150, (0, 0, 0), 0.05, scale=(0.01, 0.03), degree=0)
+    cam = Camera.look_at((0.0, 0.0, 2.0), (0, 0, 0), up=(0, 1, 0), width=64, height=48, fov_y=np.deg2rad(40))
+    inc = IncrementalRenderer(static, sh_degree=1, background=(0.3, 0.3, 0.3))
+    resumed, starts = [], []
+    # the blob behind the layer, moving sideways; then through it and in front; then behind again
+    zs = [-0.3, -0.3, -0.3, -0.3, -0.1, 0.0, 0.2, 0.3, -0.3, -0.3]
+    for k, z in enumerate(zs):
+        pose = np.eye(4)
+        pose[:3, 3] = (-0.2 + 0.04 * k, 0.05 * np.sin(k), z)
+        placed = transform_scene(blob, Sim3(1.0, pose[:3, :3], pose[:3, 3]))
+        ours = inc.render("c", cam.viewmat, cam.K, cam.width, cam.height, [Part(("blob", pose.tobytes()), placed)])
+        ref = _full(static, [placed], cam, 1, (0.3, 0.3, 0.3))
+        for a, b in ((ours.rgb, ref.rgb), (ours.alpha, ref.alpha), (ours.depth, ref.depth)):
+            np.testing.assert_array_equal(a, b, err_msg=f"frame {k}")
+        resumed.append(inc.last_resumed)
+        view = inc._views["c"]
+        starts.append(int((view.ck_pos >= 0).sum()))
+    assert resumed[0] == 0 and starts[0] > 0  # the first frame composites everything and takes checkpoints
+    assert min(resumed[1:4]) > 0.3  # behind the layer: most of each dirty tile's list is skipped
+    assert resumed[7] < 0.1  # in front of the layer: nothing to resume from
+    assert resumed[9] > 0.3  # behind again: checkpoints (re)taken on the way are used
+
+
 def _gaussians(scene):
     return scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh
 

@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -237,6 +238,94 @@ def test_no_space_in_process_publishes_nothing(task, tmp_path, monkeypatch):
             run_synth(task, tmp_path, num_demos=3, **FAST, **kw)
         assert str(e.value) == f"{tmp_path}: no space left on device"
         _assert_nothing_published(tmp_path)
+
+
+def _fail_on_call(monkeypatch, cls, name, n, exc, after=False):
+    """Make ``cls.name`` raise ``exc`` on its ``n``-th call (1-based; ``after``: and every later
+    one); returns the names of the threads that called it."""
+    orig, calls = getattr(cls, name), []
+
+    def f(self, *a, **k):
+        calls.append(threading.current_thread().name)
+        if len(calls) == n or (after and len(calls) > n):
+            raise exc
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(cls, name, f)
+    return calls
+
+
+@pytest.mark.parametrize("kw", [{}, {"shard_size": 4}])
+def test_a_write_failing_in_the_writer_thread_publishes_nothing(task, tmp_path, monkeypatch, kw):
+    # The zarr writer fails from the 3rd demo on, in the background thread: the run raises that
+    # error (a shard's, after its retries, in the report), every writer is aborted.
+    from fte.io.zarr_dp import DPZarrWriter
+
+    calls = _fail_on_call(monkeypatch, DPZarrWriter, "add_episode", 3, RuntimeError("zarr write failed"), after=True)
+    with pytest.raises((RuntimeError, FteError), match="zarr write failed"):
+        run_synth(task, tmp_path, num_demos=12, **FAST, **kw)
+    assert "fte-writer" in calls  # the writes ran in the writer thread
+    _assert_nothing_published(tmp_path)
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_no_space_in_the_writer_thread_is_one_error(task, tmp_path, monkeypatch):
+    from fte.io.lerobot import LeRobotWriter
+
+    _fail_on_call(monkeypatch, LeRobotWriter, "add_episode", 2, OSError(errno.ENOSPC, "No space left on device"))
+    with pytest.raises(FteError) as e:
+        run_synth(task, tmp_path, num_demos=6, **FAST)
+    assert str(e.value) == f"{tmp_path}: no space left on device"
+    _assert_nothing_published(tmp_path)
+
+
+def test_a_merge_failing_while_shards_run_publishes_nothing_and_resumes(task, reference, tmp_path, monkeypatch):
+    # A sharded run merges each shard in a background thread while the next ones run; the LeRobot
+    # writer of the merge fails on episode 6 (the second shard): nothing is published, the
+    # completed shards stay, and --resume merges them into the unsharded run's files.
+    from fte.io.lerobot import LeRobotWriter
+
+    calls = _fail_on_call(monkeypatch, LeRobotWriter, "add_episode", 6, RuntimeError("encoder failed"))
+    with pytest.raises(RuntimeError, match="encoder failed"):
+        run_synth(task, tmp_path, num_demos=12, shard_size=4, **FAST)
+    assert set(calls) == {"fte-merge"}
+    _assert_nothing_published(tmp_path)
+    assert not list(tmp_path.glob(".*.tmp"))
+    monkeypatch.undo()
+    import fte.runs.runner as runner
+
+    seen, orig = [], runner.run_one
+    monkeypatch.setattr(runner, "run_one", lambda work, arg, s, r, k: seen.append(s.start) or orig(work, arg, s, r, k))
+    run_synth(task, tmp_path, num_demos=12, resume=True, **FAST)
+    assert len(seen) < 3  # at least the shards done before the failure were kept
+    assert differences(reference, read_outputs(tmp_path)) == []
+
+
+def test_shards_complete_out_of_order_are_merged_in_order(task, reference, tmp_path, monkeypatch):
+    # As on Ray: the runner reports shards complete in any order; the merge still takes them in
+    # demo order (and the outputs are the unsharded run's).
+    import fte.runs.runner as runner
+
+    orig = runner.run_shards
+
+    def shuffled(work, arg, shards, root, key, *, on_complete=None, **kw):
+        done = []
+        out = orig(work, arg, shards, root, key, on_complete=done.append, **kw)
+        for s in reversed(done):
+            on_complete(s)
+        return out
+
+    import fte.pipeline  # noqa: F401 (run_shards is imported inside _run_sharded)
+
+    monkeypatch.setattr(runner, "run_shards", shuffled)
+    from fte.runs.merge import ShardMerge
+
+    order = []
+    orig_add = ShardMerge.add
+    monkeypatch.setattr(ShardMerge, "add", lambda self, folder: order.append(Path(folder).name) or orig_add(self, folder))
+    run_synth(task, tmp_path, num_demos=12, shard_size=5, **FAST)
+    assert order == sorted(order) and len(order) == 3
+    assert differences(reference, read_outputs(tmp_path)) == []
 
 
 @pytest.fixture

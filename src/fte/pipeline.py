@@ -351,8 +351,9 @@ def synth_shard(spec: RunSpec, start: int, stop: int, folder: Path) -> None:
 
 def _run_sharded(spec: RunSpec, ctx, folder, staging, rq: SynthRequest, rep: Reporter):
     """Run the shards (here or on Ray), then merge them into the staged outputs."""
+    from .io.background import BackgroundWriter
     from .runs.manifest import prepare_shards_dir, recorded_shard_size, run_key
-    from .runs.merge import merge_shards
+    from .runs.merge import ShardMerge
     from .runs.runner import run_shards
     from .runs.shards import concat_results, load_contact, load_result, shard_ranges
     from .task.outputs import dp_zarr_writer, lerobot_writer
@@ -367,23 +368,40 @@ def _run_sharded(spec: RunSpec, ctx, folder, staging, rq: SynthRequest, rep: Rep
     prepare_shards_dir(root, key, shards, bool(rq.resume))
     rep.info(f"{len(shards)} shards of up to {size} demos"
              + (f" on Ray ({rq.ray_address or f'{rq.workers} local workers'})" if rq.workers or rq.ray_address else ""))
-    failures = run_shards(synth_shard, spec, shards, root, key, workers=rq.workers, ray_address=rq.ray_address,
-                          reporter=rep)
-    if failures:
-        lines = "; ".join(f"{f.shard.describe()} after {f.attempts} attempts: {f.error}" for f in failures)
-        raise FteError(f"{folder.path}: {len(failures)} of {len(shards)} shards failed ({lines}); the "
-                       f"{len(shards) - len(failures)} completed shards are kept: rerun with --resume")
+    shape = (cfg.cameras[0].height, cfg.cameras[0].width) if spec.render else None
+    merge = ShardMerge(
+        folder.path, staging.writers,
+        make_zarr=(lambda p, c, j, jn: dp_zarr_writer(cfg, p, c, shape, j, jn)) if "dp-zarr" in spec.formats else None,
+        make_lerobot=(lambda p, c, j, jn: lerobot_writer(cfg, p, c, shape, j, jn)) if "lerobot" in spec.formats
+        else None)
+    # Each shard is merged (its LeRobot episodes encoded) in a background thread as soon as it and
+    # every shard before it are complete, while the next shards render; the merge sees the
+    # shards in demo order, as a merge after the last one would.
+    complete: set[int] = set()
+    nxt = [0]
+    with BackgroundWriter(depth=len(shards), name="fte-merge") as bg:
+        def on_complete(s):
+            complete.add(s.start)
+            while nxt[0] < len(shards) and shards[nxt[0]].start in complete:
+                bg.submit(merge.add, root / shards[nxt[0]].name)
+                nxt[0] += 1
+
+        failures = run_shards(synth_shard, spec, shards, root, key, workers=rq.workers, ray_address=rq.ray_address,
+                              reporter=rep, on_complete=on_complete)
+        if failures:
+            lines = "; ".join(f"{f.shard.describe()} after {f.attempts} attempts: {f.error}" for f in failures)
+            raise FteError(f"{folder.path}: {len(failures)} of {len(shards)} shards failed ({lines}); the "
+                           f"{len(shards) - len(failures)} completed shards are kept: rerun with --resume")
+        bar = rep.bar(spec.n, "merging shards")
+        bar.update(merge.done)
+        merge.progress = lambda done: bar.update(done - bar.n)
+        with rep.stage("merging shards into demos.h5" + (f" and {', '.join(spec.formats)}" if spec.formats else "")):
+            bg.close()
+        bar.update(merge.done - bar.n)
+        bar.close()
+    written = merge.finish()
     folders = [root / s.name for s in shards]
     res = concat_results([load_result(f / "result.npz") for f in folders])
-    shape = (cfg.cameras[0].height, cfg.cameras[0].width) if spec.render else None
-    bar = rep.bar(spec.n, "merging shards")
-    with rep.stage("merging shards into demos.h5" + (f" and {', '.join(spec.formats)}" if spec.formats else "")):
-        written = merge_shards(
-            folders, folder.path, staging.writers,
-            make_zarr=(lambda p, c, j, jn: dp_zarr_writer(cfg, p, c, shape, j, jn)) if "dp-zarr" in spec.formats else None,
-            make_lerobot=(lambda p, c, j, jn: lerobot_writer(cfg, p, c, shape, j, jn)) if "lerobot" in spec.formats
-            else None, progress=lambda done: bar.update(done - bar.n))
-    bar.close()
     cams = tuple(c.name for c in cfg.cameras) if spec.render else ()
     contact = {c: [] for c in cams}
     for f in folders:

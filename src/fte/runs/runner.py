@@ -25,13 +25,20 @@ __all__ = ["run_one", "run_shards", "ShardFailure"]
 
 
 def run_shards(work, arg, shards: list[Shard], root: Path, key: str, *, workers: int | None = None,
-               ray_address: str | None = None, retries: int = 2, reporter=None) -> list[ShardFailure]:
+               ray_address: str | None = None, retries: int = 2, reporter=None,
+               on_complete=None) -> list[ShardFailure]:
     """Run every shard not already complete; returns the shards that failed for good.
 
     ``workers`` / ``ray_address``: run on a local Ray instance with that many CPUs, or on the Ray
-    cluster at that address; neither: in this process.
+    cluster at that address; neither: in this process. ``on_complete(shard)``, optional, is
+    called for every shard once it is complete (first for those a resumed run finds complete, in
+    order; then as they finish, in this process in order, on Ray in any order).
     """
     todo = [s for s in shards if not shard_complete(root / s.name, s, key)]
+    if on_complete is not None:
+        for s in shards:
+            if s not in todo:
+                on_complete(s)
     for s in todo:
         (root / f"{s.name}.attempts").unlink(missing_ok=True)
     n_all = sum(s.n for s in shards)
@@ -42,6 +49,8 @@ def run_shards(work, arg, shards: list[Shard], root: Path, key: str, *, workers:
         nonlocal done_shards
         if s is not None:
             done_shards += 1
+            if on_complete is not None:
+                on_complete(s)
         if bar is not None:
             if s is not None:
                 bar.update(s.n)
@@ -59,8 +68,6 @@ def run_shards(work, arg, shards: list[Shard], root: Path, key: str, *, workers:
                 for k in range(retries + 1):
                     try:
                         run_one(work, arg, s, str(root), key)
-                        tick(s)
-                        break
                     except (KeyboardInterrupt, FteError):
                         raise
                     except Exception as e:
@@ -68,6 +75,9 @@ def run_shards(work, arg, shards: list[Shard], root: Path, key: str, *, workers:
                             raise
                         if k == retries:
                             failures.append(ShardFailure(s, f"{type(e).__name__}: {e}", attempts(root, s)))
+                        continue
+                    tick(s)  # outside the try: a failure of on_complete is not the shard's
+                    break
         else:
             from .ray_backend import run_on_ray
 

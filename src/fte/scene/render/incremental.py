@@ -808,6 +808,10 @@ class IncrementalRenderer:
         cur, dirty, tile_start, lists, n_front = _plan_tiles(
             view.ts_s, view.lists_s, view.zs_s, ts_d, lists_d, bits[ids_d],
             np.ascontiguousarray(sreci_d.view(np.float32)[:, _R_Z]), m_s, prev, changed, first)
+        ck = view.ck_pos[dirty]
+        # diagnostics: share of the dirty tiles' entries a checkpoint spares compositing again
+        self.last_resumed = float(np.where((ck >= 0) & (ck <= n_front[dirty]), ck, 0).sum()
+                                  / max(1, tile_start[-1]))
         if len(dirty):
             _composite_some_ckpt(dirty, tile_start, lists, n_front, srec_all.view(np.float32), srec_all, width,
                                  height, tiles_x, self.background, view.rgb, view.alpha, view.depth, nt, ctr[2:3],
