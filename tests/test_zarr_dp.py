@@ -235,3 +235,42 @@ def test_dp_zarr_zip(tmp_path):
     np.testing.assert_array_equal(root["meta/episode_ends"][:], [7, 14])
     np.testing.assert_array_equal(root["data/rgb_images_0"][7:14], eps[1].images["front"])
     store.close()
+
+
+@pytest.mark.parametrize("codec", ["blosc", "jpegxl"])
+def test_image_chunks_written_directly_are_zarrs_own_and_read_back(tmp_path, codec):
+    # The writer encodes image chunks itself (no zarr call per frame); the files must be the ones
+    # zarr writes for the same array (bytes), including no file for a frame equal to the fill
+    # value, and FrameReader must give zarr's rows back.
+    from fte.io.image_codecs import image_compressor
+    from fte.io.zarr_dp import FrameReader
+
+    if codec == "jpegxl":
+        pytest.importorskip("imagecodecs")
+    comp = image_compressor(codec)
+    ep = make_episode(7, 3, cameras=("front",))
+    frames = ep.images["front"].copy()
+    frames[2] = 0  # the fill value: zarr stores no chunk
+    frames[4] = np.arange(H * W * 3).reshape(H, W, 3) % 7  # compresses well
+    ep = Episode(ep.t, ep.eef_pos, ep.eef_quat_xyzw, ep.gripper, joints=ep.joints, joint_names=ep.joint_names,
+                 images={"front": frames}, task="pick")
+    with DPZarrWriter(tmp_path / "ours.zarr", cameras=("front",), image_compressor=comp) as w:
+        w.add_episode(ep)
+    ref = zarr.open_group(str(tmp_path / "ref.zarr"), mode="w", zarr_format=2).create_array(
+        "x", shape=frames.shape, chunks=(1, H, W, 3), dtype=np.uint8, compressors=comp, fill_value=0)
+    ref[:] = frames
+    ours = tmp_path / "ours.zarr" / "data" / "rgb_images_0"
+    names = sorted(p.name for p in ours.iterdir() if not p.name.startswith("."))
+    assert names == sorted(p.name for p in (tmp_path / "ref.zarr" / "x").iterdir() if not p.name.startswith("."))
+    assert "2.0.0.0" not in names and len(names) == 6
+    for n in names:
+        assert (ours / n).read_bytes() == (tmp_path / "ref.zarr" / "x" / n).read_bytes(), n
+    z = zarr.open_group(str(tmp_path / "ours.zarr"), mode="r")
+    via_zarr = z["data"]["rgb_images_0"][:]
+    if codec == "blosc":
+        np.testing.assert_array_equal(via_zarr, frames)
+    r = FrameReader(tmp_path / "ours.zarr")
+    np.testing.assert_array_equal(r.read("rgb_images_0", 0, 7), via_zarr)
+    np.testing.assert_array_equal(r.read("rgb_images_0", 2, 5), via_zarr[2:5])
+    with pytest.raises(FteError):
+        r.read("rgb_images_0", 5, 9)

@@ -56,7 +56,7 @@ from .atomic import move_into_place
 from .writer import StagedWriter
 from .episode import Episode, episode_layout
 
-__all__ = ["DPZarrWriter", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]
+__all__ = ["DPZarrWriter", "FrameReader", "write_dp_zarr", "default_compressor", "TARGET_CHUNK_BYTES"]
 
 #: Diffusion Policy's ``get_optimal_chunks`` target chunk size, bytes.
 TARGET_CHUNK_BYTES = 2_000_000
@@ -75,10 +75,14 @@ class _Appender:
     """Append rows to a growing zarr array, writing only whole chunks until :meth:`flush`.
 
     Every chunk is then encoded exactly once (no read-modify-write of partial chunks) and at
-    most ``chunk_len - 1`` rows wait in memory.
+    most ``chunk_len - 1`` rows wait in memory. With ``chunk_dir`` (an array of one row per
+    chunk, the image arrays), each row is encoded by the array's compressor and its chunk file
+    written directly, the bytes zarr writes for it (a row equal to the fill value 0 gets no
+    file, as zarr's ``write_empty_chunks=False``), without zarr's per-chunk overhead (its event
+    loop and store calls cost about as much as the Blosc encoding of a 240x320 frame).
     """
 
-    def __init__(self, arr, chunk_len: int, row_shape: tuple[int, ...], dtype) -> None:
+    def __init__(self, arr, chunk_len: int, row_shape: tuple[int, ...], dtype, chunk_dir: Path | None = None) -> None:
         self.arr = arr
         self.chunk_len = int(chunk_len)
         self.row_shape = row_shape
@@ -86,6 +90,14 @@ class _Appender:
         self.written = 0
         self._pending: list[np.ndarray] = []
         self._n_pending = 0
+        self._dir = chunk_dir
+        if chunk_dir is not None:
+            if self.chunk_len != 1 or arr.metadata.filters or arr.metadata.order != "C":
+                raise ValueError("direct chunk writes need one row per chunk, no filters, C order")
+            sep = arr.metadata.dimension_separator or "."
+            self._tail = sep + sep.join("0" * len(row_shape))
+            self._codec = arr.metadata.compressor
+            chunk_dir.mkdir(parents=True, exist_ok=True)
 
     def append(self, rows: np.ndarray) -> None:
         rows = np.ascontiguousarray(rows, dtype=self.dtype)
@@ -107,7 +119,15 @@ class _Appender:
             return
         new = self.written + len(block)
         self.arr.resize((new,) + self.row_shape)
-        self.arr[self.written:new] = block
+        if self._dir is None:
+            self.arr[self.written:new] = block
+        else:
+            for k in range(len(block)):
+                row = block[k]
+                if row.any():
+                    data = row.tobytes() if self._codec is None else self._codec.encode(row)
+                    with open(self._dir / f"{self.written + k}{self._tail}", "wb") as f:
+                        f.write(data)
         self.written = new
 
     def flush(self) -> None:
@@ -228,7 +248,7 @@ class DPZarrWriter(StagedWriter):
         return max(1, math.ceil(TARGET_CHUNK_BYTES / row_bytes))
 
     def _array(self, name: str, row_shape: tuple[int, ...], dtype, chunk_len: int, attrs=None,
-               compressor=None) -> _Appender:
+               compressor=None, direct: bool = False) -> _Appender:
         arr = self._data.create_array(
             name,
             shape=(0,) + row_shape,
@@ -239,7 +259,7 @@ class DPZarrWriter(StagedWriter):
         )
         if attrs:
             arr.attrs.update(attrs)
-        return _Appender(arr, chunk_len, row_shape, dtype)
+        return _Appender(arr, chunk_len, row_shape, dtype, chunk_dir=self._tmp / "data" / name if direct else None)
 
     def _create_arrays(self, ep: Episode) -> None:
         f32 = np.dtype(np.float32)
@@ -262,7 +282,8 @@ class DPZarrWriter(StagedWriter):
         for c, k in zip(self.cameras, self.camera_keys):
             h, w = self.image_shape
             self._app[f"rgb_{k}"] = self._array(f"rgb_{k}", (h, w, 3), np.dtype(np.uint8), 1,
-                                                {"camera": c, "key": k}, compressor=self.image_compressor)
+                                                {"camera": c, "key": k}, compressor=self.image_compressor,
+                                                direct=True)
 
     def _check(self, ep: Episode) -> None:
         where = f"{self.path}[episode {len(self._ends)}]"
@@ -421,6 +442,50 @@ class DPZarrWriter(StagedWriter):
             raise
         shutil.rmtree(self._tmp, ignore_errors=True)
 
+
+
+class FrameReader:
+    """Rows of the one-row-per-chunk arrays of a zarr (v2, directory) written here, read from the
+    chunk files directly (missing chunk: the fill value), the arrays zarr reads, without its
+    per-chunk overhead. The merge of a sharded run reads its frames back this way.
+
+    Parameters
+    ----------
+    root : path of the zarr group (e.g. ``dataset.zarr``; register the jpegxl codec first for one
+        that uses it, :func:`fte.io.image_codecs.register_codecs`)
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        import zarr
+
+        self.root = Path(root)
+        self.group = zarr.open_group(str(self.root), mode="r", zarr_format=2)
+        self._meta: dict[str, tuple] = {}
+
+    def read(self, name: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``start:stop`` of ``data/<name>`` as an array (rows, *row_shape)."""
+        if name not in self._meta:
+            md = self.group["data"][name].metadata
+            if md.chunks[0] != 1 or tuple(md.chunks[1:]) != tuple(md.shape[1:]) or md.filters or md.order != "C":
+                raise input_error(self.root, name, "expected one row per chunk, no filters, C order")
+            sep = md.dimension_separator or "."
+            dtype = np.dtype(md.dtype.to_native_dtype())
+            self._meta[name] = (md.compressor, sep + sep.join("0" * (len(md.shape) - 1)), tuple(md.shape[1:]), dtype,
+                                int(md.shape[0]), md.fill_value)
+        codec, tail, row_shape, dtype, n, fill = self._meta[name]
+        if not (0 <= start <= stop <= n):
+            raise input_error(self.root, name, f"rows {start}:{stop} outside 0:{n}")
+        out = np.empty((stop - start,) + row_shape, dtype)
+        d = self.root / "data" / name
+        for k in range(start, stop):
+            try:
+                data = (d / f"{k}{tail}").read_bytes()
+            except FileNotFoundError:
+                out[k - start] = fill
+                continue
+            raw = data if codec is None else codec.decode(data)
+            out[k - start] = np.frombuffer(raw, dtype).reshape(row_shape)
+        return out
 
 
 def _drain_zarr_loop(timeout: float = 30.0) -> None:

@@ -93,9 +93,9 @@ class ShardMerge:
     def add(self, folder: Path) -> int:
         """Append one completed shard (the next in demo order); returns its demo count."""
         import h5py
-        import zarr
 
         from ..io.episode import Episode
+        from ..io.zarr_dp import FrameReader
 
         folder = Path(folder)
         first = self._h5 is None
@@ -115,13 +115,12 @@ class ShardMerge:
             # Lossless frames: the shard's own frames.zarr, else its (Blosc) dataset.zarr.
             cams = self._cams
             src = folder / "frames.zarr"
-            fz = zarr.open_group(str(src if src.exists() else folder / "dataset.zarr"), mode="r", zarr_format=2) \
-                if cams else None
-            names = [] if fz is None else [f"rgb_{k}" for k in fz.attrs["fte"]["camera_keys"]]
+            fz = FrameReader(src if src.exists() else folder / "dataset.zarr") if cams else None
+            names = [] if fz is None else [f"rgb_{k}" for k in fz.group.attrs["fte"]["camera_keys"]]
             row = 0
             for _, ep_in in load_episodes(folder):
                 n = len(ep_in["t"])
-                images = {c: fz["data"][k][row:row + n] for c, k in zip(cams, names)} if fz is not None else {}
+                images = {c: fz.read(k, row, row + n) for c, k in zip(cams, names)} if fz is not None else {}
                 self._lw.add_episode(Episode(images=images, **ep_in))
                 row += n
         self.done += n_demos
