@@ -302,3 +302,33 @@ def test_incremental_demo_frames_equal_full_render():
 @pytest.mark.parametrize("example", ["push-pick-place", "sweep", "write-a"])
 def test_incremental_whole_demos_equal_full_render(example):
     _compare_demo(example)
+
+
+def test_robot_demo_frames_equal_full_render():
+    """With the arm rendered (its links' poses and quaternions computed for the whole episode in
+    batched calls, the scene camera's tiles resumed from checkpoints), frames equal the full
+    render of each frame's concatenated scene, which places every link frame by frame."""
+    from fte.robot.ik import solve_ik
+    from fte.task.render import demo_renderer
+    from fte.task.robot import task_robot
+
+    cfg, scene, (pr, qr, gr, traj), kw = _episode("push-pick-place")
+    robot = task_robot(cfg)
+    fr = slice(40, 48)
+    pr, qr, gr, traj = pr[fr], qr[fr], gr[fr], {k: v[fr] for k, v in traj.items()}
+    joints = solve_ik(robot, pr, qr).q[0]
+    assert np.ptp(joints, axis=0).max() > 0.01  # the arm moves
+    inc = demo_renderer(cfg, scene, "cpu", robot=robot)
+    full = demo_renderer(cfg, scene, "cpu", robot=robot, incremental=False)
+    a = inc.render_episode(pr, qr, gr, traj, joints=joints, **kw)
+    b = full.render_episode(pr, qr, gr, traj, joints=joints, **kw)
+    for c in a:
+        np.testing.assert_array_equal(a[c], b[c], err_msg=c)
+    # the batched link poses and quaternions are the frame-by-frame ones
+    body = inc.robot
+    poses, quats = inc._episode_links(joints, gr)
+    for k in range(len(joints)):
+        np.testing.assert_array_equal(poses[k], body.poses(joints[k], float(gr[k])))
+        for link in range(body.n_links):
+            g1, g2 = body.gaussians(link, poses[k, link]), body.gaussians(link, poses[k, link], quats[k, link])
+            np.testing.assert_array_equal(g1.quats_wxyz, g2.quats_wxyz)

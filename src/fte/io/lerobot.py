@@ -174,7 +174,7 @@ def _vector_stats(x: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _rgb_histogram(flat: np.ndarray) -> np.ndarray:
     """(3, 256) pixel counts of (N, 3) uint8 pixels, one pass without widening copies."""
     h = np.zeros((3, 256), dtype=np.int64)

@@ -60,17 +60,21 @@ class RobotBody:
     def n_links(self) -> int:
         return int(len(self.joints))
 
-    def poses(self, q: np.ndarray, gripper: float = 0.0) -> np.ndarray:
-        """(L, 4, 4) task-frame poses of the frames in :attr:`joints` for arm joints ``q`` (n,)."""
-        q = np.asarray(q, dtype=np.float64)[: self.n_arm]
-        return link_poses(self.robot, self.robot.full_q(q, float(gripper)))[self.joints]
+    def poses(self, q: np.ndarray, gripper: float | np.ndarray = 0.0) -> np.ndarray:
+        """(..., L, 4, 4) task-frame poses of the frames in :attr:`joints` for arm joints ``q``
+        (..., n) (further columns are ignored) and gripper values (...)."""
+        q = np.asarray(q, dtype=np.float64)[..., : self.n_arm]
+        return link_poses(self.robot, self.robot.full_q(q, np.asarray(gripper, dtype=np.float64)))[..., self.joints, :, :]
 
-    def gaussians(self, link: int, pose: np.ndarray) -> GaussianScene:
-        """Frame ``link``'s Gaussians (index into :attr:`joints`) placed at ``pose`` (4, 4), shaded."""
+    def gaussians(self, link: int, pose: np.ndarray, quat_xyzw: np.ndarray | None = None) -> GaussianScene:
+        """Frame ``link``'s Gaussians (index into :attr:`joints`) placed at ``pose`` (4, 4), shaded.
+
+        ``quat_xyzw`` (4,): ``Rotation.from_matrix(pose[:3, :3]).as_quat()`` when the caller has
+        it already (one batched call for many poses gives the same values)."""
         M = np.asarray(pose, dtype=np.float64)
         means, normals, quats, rgb, scales, opac = self._local[link]
         R = M[:3, :3]
-        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        x, y, z, w = Rotation.from_matrix(R).as_quat() if quat_xyzw is None else quat_xyzw
         # q_link * q_local as a linear map of q_local (wxyz)
         L = np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
         if self.shading > 0:

@@ -132,7 +132,7 @@ NEAR_PLANE = 0.01
 FAR_PLANE = 1e10
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _to_uint8(rgb, out):
     """``(clip(rgb, 0, 1) * 255 + 0.5).astype(uint8)`` in float32 as numpy does it, in one pass
     (numpy's four passes and temporaries cost about as much as compositing a cached frame)."""
@@ -286,7 +286,7 @@ def eval_sh_numba(sh: np.ndarray, dirs: np.ndarray, degree: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # 1-2. projection, colour and extent, per Gaussian
 # ----------------------------------------------------------------------------------------------
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height, near, far,
                 eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr, outmap, keep, grain):
     """Records of Gaussians ``k`` written to slot ``outmap[k]`` (``outmap`` empty: slot ``k``),
@@ -501,7 +501,7 @@ def _radix_argsort_u32(keys, nthreads, ctr):
     return i_a
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _gather_sorted(sorted_ids, reci, nthreads, ctr):
     """Records (int32 view) in depth order, so the compositor reads them front to back, and
     their packed boxes (M, 2) alone, for the binning passes."""

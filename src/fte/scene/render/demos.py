@@ -131,18 +131,27 @@ class DemoRenderer:
             parts.append(self.gripper.at(ee_pose, gripper))
         return GaussianScene.concat(parts)
 
-    def _robot_parts(self, joints: np.ndarray, gripper: float) -> list:
+    def _robot_parts(self, joints: np.ndarray, gripper: float, links=None) -> list:
         # One part per link, keyed by its pose: a link that did not move keeps its Gaussians (and,
-        # in the incremental renderer, its tiles).
+        # in the incremental renderer, its tiles). ``links``: this frame's (poses, quaternions)
+        # when render_episode computed them for every frame at once.
         from .incremental import Part
 
+        poses, quats = links if links is not None else (self.robot.poses(joints, gripper), None)
         out = []
-        for k, m in enumerate(self.robot.poses(joints, gripper)):
+        for k, m in enumerate(poses):
             key = ("robot", k, m.tobytes())
             if self._links.get(k, (None,))[0] != key:
-                self._links[k] = (key, self.robot.gaussians(k, m))
+                self._links[k] = (key, self.robot.gaussians(k, m, None if quats is None else quats[k]))
             out.append(Part(*self._links[k]))
         return out
+
+    def _episode_links(self, joints: np.ndarray, gripper: np.ndarray):
+        """Per frame, the robot's link poses (T, L, 4, 4) and their rotations as quaternions
+        (T, L, 4): the values the frame-by-frame path computes, in two batched calls."""
+        poses = self.robot.poses(joints, gripper)
+        quats = Rotation.from_matrix(poses[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(poses.shape[:-2] + (4,))
+        return poses, quats
 
     def viewmats(self, ee_pose: np.ndarray, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
         """World-to-camera matrices of every camera for an end-effector pose."""
@@ -164,7 +173,7 @@ class DemoRenderer:
         return out
 
     def frame_parts(self, ee_pose: np.ndarray, gripper: float, object_poses: dict[str, np.ndarray],
-                    joints: np.ndarray | None = None) -> list:
+                    joints: np.ndarray | None = None, _links=None) -> list:
         """The moving parts of a frame (objects, then the gripper or the robot's links) as keyed
         :class:`~fte.scene.render.incremental.Part`; a part placed as in the last frame is reused."""
         from .incremental import Part
@@ -177,7 +186,7 @@ class DemoRenderer:
                 self._placed[nm] = (key, transform_scene(o.gaussians, Sim3(1.0, p[:3, :3], p[:3, 3])))
             parts.append(Part(*self._placed[nm]))
         if self.robot is not None and joints is not None:
-            return parts + self._robot_parts(joints, gripper)
+            return parts + self._robot_parts(joints, gripper, _links)
         m = np.asarray(ee_pose, dtype=np.float64)
         g = float(gripper)
         if self._grip_local[0] != g:  # the fingers at this opening
@@ -188,11 +197,11 @@ class DemoRenderer:
         return parts
 
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None,
-                     joints=None) -> list[np.ndarray]:
+                     joints=None, _links=None) -> list[np.ndarray]:
         """One frame from every camera: list of (H, W, 3) uint8 (``joints``: the robot's, with a robot)."""
         vms = self.viewmats(ee_pose, perturbation, jitter_rng)
         if self._inc is not None:
-            parts = self.frame_parts(ee_pose, gripper, object_poses, joints)
+            parts = self.frame_parts(ee_pose, gripper, object_poses, joints, _links)
             return [self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
                                      reuse=not (wr or jit is not None)).rgb_uint8
                     for i, (cam, vm, wr, jit) in enumerate(zip(self.rig.cameras, vms, self.rig.wrist, self.rig.jitter))]
@@ -239,9 +248,13 @@ class DemoRenderer:
         ee[:, :3, 3] = pos
         out = {c.name: np.empty((t_n, c.height, c.width, 3), np.uint8) for c in self.rig.cameras}
         rng = None if jitter_seed is None else np.random.default_rng(jitter_seed)
+        links = None
+        if self.robot is not None and self._inc is not None:
+            links = self._episode_links(np.asarray(joints, dtype=np.float64), np.asarray(gripper, dtype=np.float64))
         for k in range(t_n):
             imgs = self.render_frame(ee[k], float(gripper[k]), {nm: p[k] for nm, p in object_poses.items()},
-                                     perturbation, rng, None if joints is None else joints[k])
+                                     perturbation, rng, None if joints is None else joints[k],
+                                     None if links is None else (links[0][k], links[1][k]))
             for c, im in zip(self.rig.cameras, imgs):
                 out[c.name][k] = im
             if progress is not None:

@@ -199,7 +199,7 @@ class _StaticView:
 # ----------------------------------------------------------------------------------------------
 # kernels
 # ----------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask, changed, all_dirty):
     """The tiles to composite again and their merged (depth, index) lists.
 
@@ -265,7 +265,7 @@ def _plan_tiles(ts_s, lists_s, zs_s, ts_d, lists_d, bits_d, z_d, m_s, prev_mask,
     return cur, dirty[:nd], tile_start, lists, first
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _argsort_u32(keys):
     """Stable argsort (int32) of uint32 ``keys`` (the permutation of
     :func:`fte.scene.render.cpu._radix_argsort_u32`): LSD radix in one thread, three passes of
@@ -298,7 +298,7 @@ def _argsort_u32(keys):
     return i_a
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bin_tiles16(boxes, tiles_x, n_tiles):
     """:func:`fte.scene.render.cpu._bin_tiles` for 16-pixel tiles (the same ``tile_start`` and
     ``lists``), in one thread, with tile indices by shifts instead of divisions by a run-time tile
@@ -511,7 +511,7 @@ def _composite_tile_lanes(t, tile_start, lists, srec, sreci, width, height, tile
     _tile_write(st, x0, y0, x1, y1, bg, out_rgb, out_alpha, out_depth)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _composite_some(tiles, tile_start, lists, srec, sreci, width, height, tiles_x, bg,
                     out_rgb, out_alpha, out_depth, nthreads, ctr):
     """:func:`fte.scene.render.cpu._composite` (same pixels, bit for bit) over the listed tiles,
@@ -575,7 +575,7 @@ def _composite_tile_ckpt(t, tile_start, lists, first, srec, sreci, width, height
     _tile_write(st, x0, y0, x1, y1, bg, out_rgb, out_alpha, out_depth)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _composite_some_ckpt(tiles, tile_start, lists, first, srec, sreci, width, height, tiles_x, bg,
                          out_rgb, out_alpha, out_depth, nthreads, ctr, ck_pos, ck_st, ck_live, ck_rem):
     """:func:`_composite_some` by :func:`_composite_tile_ckpt` (each tile resumes from its checkpoint)."""
