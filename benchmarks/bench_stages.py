@@ -1,7 +1,8 @@
 """Where the time of a rendered push-pick-place run goes, stage by stage, per added demo.
 
 Runs ``fte synth --example push-pick-place --shard-size 4 --quiet --no-plots`` (two 240x320
-cameras, demos.h5 + dataset.zarr + lerobot/) in a subprocess for each source tree given
+cameras, demos.h5 + dataset.zarr + lerobot/; ``--shard-size 0``: unsharded, the command as a
+user types it) in a subprocess for each source tree given
 (``--src``, default this checkout's ``src``), at two demo counts (default 4 and 12), with the
 pipeline's stages wrapped by timers (wall and ``time.process_time``, the CPU seconds of all the
 process's threads). Each stage's per-demo figure is the increment ``(stage(12) - stage(4)) / 8``,
@@ -12,7 +13,7 @@ Stages nest (``render`` holds ``render cam0``); a stage that runs in a backgroun
 overlaps the ones in the foreground, so the stages do not add up to the wall time then; the
 ``wall`` row is the command's.
 
-    python benchmarks/bench_stages.py [--src /work/main/src src] [--demos 4 12] [--repeats 1]
+    python benchmarks/bench_stages.py [--src OLD/src src] [--demos 4 12] [--repeats 1] [--shard-size 4]
 """
 
 from __future__ import annotations
@@ -112,11 +113,11 @@ def _child(argv: list[str]) -> None:
     print("STAGES " + json.dumps(tot))
 
 
-def run(src: Path, n: int, out: Path) -> dict:
+def run(src: Path, n: int, out: Path, shard_size: int = 4) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     env = {**os.environ, "PYTHONPATH": str(src), "OMP_WAIT_POLICY": "PASSIVE"}
     argv = ["synth", "--example", "push-pick-place", "--num-demos", str(n), "--out", str(out), "--quiet",
-            "--no-plots", "--shard-size", "4"]
+            "--no-plots"] + (["--shard-size", str(shard_size)] if shard_size else [])
     p = subprocess.run([sys.executable, __file__, "--child", json.dumps(argv)], env=env, check=True,
                        capture_output=True, text=True)
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("STAGES "))
@@ -129,6 +130,7 @@ def main(argv=None) -> int:
     ap.add_argument("--src", nargs="+", default=[str(Path(__file__).resolve().parents[1] / "src")])
     ap.add_argument("--demos", type=int, nargs=2, default=[4, 12])
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--shard-size", type=int, default=4, help="0: an unsharded run")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
@@ -142,7 +144,7 @@ def main(argv=None) -> int:
     inc: dict[Path, list[dict]] = {s: [] for s in srcs}
     for _ in range(a.repeats):
         for s in srcs:
-            r_lo, r_hi = run(s, lo, tmp / "lo"), run(s, hi, tmp / "hi")
+            r_lo, r_hi = run(s, lo, tmp / "lo", a.shard_size), run(s, hi, tmp / "hi", a.shard_size)
             names = set(r_lo) | set(r_hi)
             inc[s].append({k: [(r_hi.get(k, [0, 0])[i] - r_lo.get(k, [0, 0])[i]) / (hi - lo) for i in (0, 1)]
                            for k in names})
@@ -153,7 +155,8 @@ def main(argv=None) -> int:
     order = list(dict.fromkeys(order[:pos] + cams + order[pos:] + ["wall"]))
     med = {s: {k: [statistics.median(d.get(k, [0, 0])[i] for d in inc[s]) for i in (0, 1)] for k in order}
            for s in srcs}
-    print(f"per added demo ({lo} -> {hi} demos, --shard-size 4), medians of {a.repeats}; wall s / CPU s")
+    how = f"--shard-size {a.shard_size}" if a.shard_size else "unsharded"
+    print(f"per added demo ({lo} -> {hi} demos, {how}), medians of {a.repeats}; wall s / CPU s (all threads)")
     head = "".join(f"{str(s)[-28:]:>30s}" for s in srcs)
     print(f"{'stage':38s}{head}" + ("   ratio (first / last, wall)" if len(srcs) > 1 else ""))
     for k in order:

@@ -648,15 +648,18 @@ class IncrementalRenderer:
         self._buf = None
         self._parts_keys: tuple | None = None
         self._parts_arrays = None
+        self._parts_deg = deg
 
     # -- data ------------------------------------------------------------------------------
-    def _arrays(self, scenes: Sequence[GaussianScene]):
-        """(means, quats, scales, opacities, sh padded to k_sh) float32 of the joined scenes."""
+    def _arrays(self, scenes: Sequence[GaussianScene], k_sh: int | None = None):
+        """(means, quats, scales, opacities, sh padded to ``k_sh`` (default :attr:`k_sh`)) float32
+        of the joined scenes."""
+        k_sh = self.k_sh if k_sh is None else k_sh
         if not scenes:
             z = np.zeros
             return (z((0, 3), np.float32), z((0, 4), np.float32), z((0, 3), np.float32), z(0, np.float32),
-                    z((0, self.k_sh, 3), np.float32))
-        sh = [np.pad(np.asarray(s.sh, np.float32), ((0, 0), (0, self.k_sh - s.sh.shape[1]), (0, 0))) for s in scenes]
+                    z((0, k_sh, 3), np.float32))
+        sh = [np.pad(np.asarray(s.sh, np.float32), ((0, 0), (0, k_sh - s.sh.shape[1]), (0, 0))) for s in scenes]
         return (_f32(np.concatenate([s.means for s in scenes])), _f32(np.concatenate([s.quats_wxyz for s in scenes])),
                 _f32(np.concatenate([s.scales for s in scenes])), _f32(np.concatenate([s.opacities for s in scenes])),
                 _f32(np.concatenate(sh)))
@@ -664,10 +667,16 @@ class IncrementalRenderer:
     def _parts(self, parts: Sequence[Part]):
         keys = tuple(p.key for p in parts)
         if keys != self._parts_keys:  # shared by every camera of a frame
-            arrays = self._arrays([p.scene for p in parts])
+            # The parts' SH is evaluated to their own degree (the arm and objects: 0), not padded
+            # with zeros to the static scene's: the terms dropped are products with those zeros,
+            # whose sum adds exactly 0 to the colour, so the records are the same.
+            k_p = max([p.scene.sh.shape[1] for p in parts] + [1])
+            deg = min(self.sh_degree, math.isqrt(k_p - 1))  # the lowest degree using every coefficient
+            arrays = self._arrays([p.scene for p in parts], k_sh=max(k_p, (deg + 1) ** 2))
             bits = np.concatenate([np.full(p.scene.n, np.int64(1) << min(i, _MAX_BITS), np.int64)
                                    for i, p in enumerate(parts)]) if parts else np.zeros(0, np.int64)
             self._parts_arrays, self._parts_bits, self._parts_keys = arrays, bits, keys
+            self._parts_deg = deg
         return self._parts_arrays, self._parts_bits, keys
 
     def _project(self, arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr):
@@ -681,7 +690,8 @@ class IncrementalRenderer:
             keep = self._blocks.keep(viewmat, K, width, height, self.near, self.far, EPS2D)
         else:
             outmap, keep, grain = _NO_MAP, _NO_KEEP, _GRAIN
-        _preprocess(means, quats, scales, opac, sh, self.sh_degree, viewmat, K, width, height,
+        deg = self.sh_degree if arrays is self._static else self._parts_deg
+        _preprocess(means, quats, scales, opac, sh, deg, viewmat, K, width, height,
                     self.near, self.far, EPS2D, self.antialiased, rec, reci, depth, valid,
                     numba.get_num_threads(), ctr, outmap, keep, grain)
 
