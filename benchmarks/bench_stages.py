@@ -142,12 +142,14 @@ def main(argv=None) -> int:
         run(s, 1, tmp / "warm")
     lo, hi = a.demos
     inc: dict[Path, list[dict]] = {s: [] for s in srcs}
+    walls: dict[Path, list[tuple[float, float]]] = {s: [] for s in srcs}
     for _ in range(a.repeats):
         for s in srcs:
             r_lo, r_hi = run(s, lo, tmp / "lo", a.shard_size), run(s, hi, tmp / "hi", a.shard_size)
             names = set(r_lo) | set(r_hi)
             inc[s].append({k: [(r_hi.get(k, [0, 0])[i] - r_lo.get(k, [0, 0])[i]) / (hi - lo) for i in (0, 1)]
                            for k in names})
+            walls[s].append((r_lo["wall"][0], r_hi["wall"][0]))
     shutil.rmtree(tmp, ignore_errors=True)
     order = [n for n, _, _ in STAGES]
     cams = sorted({k for s in srcs for d in inc[s] for k in d if k.startswith("  render cam")})
@@ -169,7 +171,10 @@ def main(argv=None) -> int:
         print(f"{k:38s}{row}{ratio}")
     for s in srcs:
         w = med[s]["wall"][0]
-        print(f"{s}: {w:.2f} s per added demo -> 256 demos about {w * 256 / 60:.1f} min (+ the fixed start)")
+        w_lo = statistics.median(x[0] for x in walls[s])
+        w_hi = statistics.median(x[1] for x in walls[s])
+        print(f"{s}: {lo} demos {w_lo:.1f} s, {hi} demos {w_hi:.1f} s; {w:.2f} s per added demo -> 256 demos "
+              f"about {(w_hi + (256 - hi) * w) / 60:.1f} min ({hi}-demo run + {256 - hi} x the increment)")
     return 0
 
 

@@ -294,6 +294,29 @@ def _summary(c: JointCheck, res: SynthResult) -> dict:
     return out
 
 
+# (robot, expert, plan, scene) -> what the robot stage derives from them alone, for the last call:
+# every shard of a sharded run in one process has the same objects (fte.pipeline.run_context).
+_FIXED: list = [None, None]
+
+
+def _fixed_inputs(robot: Robot, expert, plan: TaskPlan, scene):
+    """Start configuration, the expert's IK, the arm's collision points and obstacle field.
+
+    They depend on these objects only; the last call's are kept (the key holds the objects
+    themselves, compared by identity) so the shards of a run do not rebuild them.
+    """
+    key = (robot, expert, plan, scene)
+    if _FIXED[0] is not None and all(a is b for a, b in zip(_FIXED[0], key)):
+        return _FIXED[1]
+    o = robot.options
+    q0, q0_src = start_configuration(robot, expert)
+    ik_e = check_expert(robot, expert, q0)
+    points = collision_points(robot, o.collision_points) if scene is not None else None
+    arm_scene = arm_obstacle_field(scene, plan, o.collision_margin_m) if scene is not None else None
+    _FIXED[:] = [key, (q0, q0_src, ik_e, points, arm_scene)]
+    return _FIXED[1]
+
+
 def joint_space(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, *, method: str, seed: int,
                 scene=None, keep_infeasible: bool = False, batch_size: int | None = None,
                 planner_obstacles: bool = False, reporter=None) -> JointSpaceResult:
@@ -328,10 +351,7 @@ def joint_space(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, *
         or no demo is feasible after the redraws.
     """
     o = robot.options
-    q0, q0_src = start_configuration(robot, expert)
-    ik_e = check_expert(robot, expert, q0)
-    points = collision_points(robot, o.collision_points) if scene is not None else None
-    arm_scene = arm_obstacle_field(scene, plan, o.collision_margin_m) if scene is not None else None
+    q0, q0_src, ik_e, points, arm_scene = _fixed_inputs(robot, expert, plan, scene)
     reject = bool(o.reject_infeasible) and not keep_infeasible
     t0 = time.perf_counter()
     check = check_batch(robot, points, res, q0, plan, model, scene, reject_arm_collisions=o.reject_arm_collisions,

@@ -491,6 +491,18 @@ class RobotStage:
                 "robot": self.robot if self.render else None}
 
 
+_ROBOT: list = [None, None]  # (config key, Robot) of the last run's robot in this process
+
+
+def _robot_of(cfg: TaskConfig, load):
+    # Loaded once per process and config, as run_context keeps the scene: every shard of a run
+    # gets the same Robot (its meshes are read, and its render surface sampled, once).
+    key = cfg.model_dump_json()
+    if _ROBOT[0] != key:
+        _ROBOT[:] = [key, load(cfg)]
+    return _ROBOT[1]
+
+
 def robot_stage(cfg: TaskConfig, demo: Demo, model: SkillModel, plan, res: SynthResult, *, method: str, seed: int,
                 scene=None, request: SynthRequest | None = None, reporter=None) -> tuple[SynthResult, RobotStage | None]:
     """The robot stage of a synth run (between synthesis and writing): nothing without ``robot``.
@@ -508,7 +520,7 @@ def robot_stage(cfg: TaskConfig, demo: Demo, model: SkillModel, plan, res: Synth
     rq = request or SynthRequest()
     rep = reporter or Reporter(True)
     with rep.stage("the robot: IK, feasibility, arm collisions"):
-        robot = task_robot(cfg)
+        robot = _robot_of(cfg, task_robot)
         js = joint_space(robot, model, plan, res, demo, method=method, seed=seed, scene=scene,
                          keep_infeasible=rq.keep_infeasible, batch_size=rq.batch_size,
                          planner_obstacles=rq.planner_obstacles, reporter=rep)

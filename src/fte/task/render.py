@@ -49,6 +49,9 @@ def gripper_model(cfg: TaskConfig) -> GripperModel:
 ROBOT_SPACING_M = 0.008
 
 
+_BODY: list = [None, None]  # (Robot, its RobotBody) of the last call
+
+
 def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None, *,
                   incremental: bool = True, robot=None) -> DemoRenderer:
     """The :class:`~fte.scene.render.demos.DemoRenderer` of a task (``renderer`` overrides ``render.renderer``).
@@ -63,6 +66,9 @@ def demo_renderer(cfg: TaskConfig, scene: TaskScene, renderer: str | None = None
     if robot is not None:
         from ..robot import RobotBody
 
-        body = RobotBody(robot, spacing_m=ROBOT_SPACING_M)
+        # sampled once per Robot object (every shard of a run in one process shares it)
+        if _BODY[0] is not robot:
+            _BODY[:] = [robot, RobotBody(robot, spacing_m=ROBOT_SPACING_M)]
+        body = _BODY[1]
     return DemoRenderer(camera_rig(cfg), scene.objects, gripper_model(cfg), renderer or cfg.render.renderer,
                         background=cfg.render.background, incremental=incremental, robot=body)
