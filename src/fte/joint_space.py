@@ -204,9 +204,8 @@ def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: Ta
 def arm_collisions_as_drawn(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, scene):
     """The arm collisions of every demo of ``res`` as it is (IK from the expert's start, no
     redraws): what the robot stage sees at a first draw. An :class:`fte.robot.ArmCollisions`."""
-    q0, _ = start_configuration(robot, expert)
-    points = collision_points(robot, robot.options.collision_points)
-    return check_batch(robot, points, res, q0, plan, model, scene).arm
+    q0, _, _, points, arm_scene = _fixed_inputs(robot, expert, plan, scene)
+    return check_batch(robot, points, res, q0, plan, model, scene, arm_scene=arm_scene).arm
 
 
 # ----------------------------------------------------------------------------------------------

@@ -548,7 +548,7 @@ def _arm_rates(cfg: TaskConfig, ctx, res: SynthResult, other: SynthResult) -> tu
     from .task.robot import task_robot
 
     demo, model, plan, scene = ctx
-    robot = task_robot(cfg)
+    robot = _robot_of(cfg, task_robot)  # the robot stage's, already loaded
     return tuple(float(arm_collisions_as_drawn(robot, model, plan, r, demo, scene).collided.mean())
                  for r in (res, other))
 

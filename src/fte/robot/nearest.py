@@ -18,18 +18,6 @@ __all__ = ["facing_away_distance"]
 
 
 @numba.njit(cache=True)
-def _lower(keys: np.ndarray, k: np.int64) -> int:
-    lo, hi = 0, len(keys)
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if keys[mid] < k:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@numba.njit(cache=True)
 def _point_triangle_d2(px, py, pz, T, f):
     """Squared distance from a point to triangle ``T[f]`` (Ericson, Real-Time Collision Detection 5.1.5)."""
     ax, ay, az = T[f, 0, 0], T[f, 0, 1], T[f, 0, 2]
@@ -85,7 +73,7 @@ def _nearest(o, d, grp, T, tn, keys, starts, tri_of, lo_xyz, h, dims, max_d):
         for dx in range(-2, 3):
             for dy in range(-2, 3):
                 base = ((grp[i] * dims[0] + c[0] + dx) * dims[1] + c[1] + dy) * dims[2] + c[2]
-                k = _lower(keys, base - 2)
+                k = np.searchsorted(keys, base - 2)
                 while k < len(keys) and keys[k] <= base + 2:
                     for jj in range(starts[k], starts[k + 1]):
                         f = tri_of[jj]

@@ -17,19 +17,6 @@ __all__ = ["poisson_disk_count", "poisson_disk_mask"]
 
 
 @numba.njit(cache=True)
-def _lower(keys: np.ndarray, k: np.int64) -> int:
-    """First index of the sorted ``keys`` with ``keys[i] >= k``."""
-    lo, hi = 0, len(keys)
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if keys[mid] < k:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@numba.njit(cache=True)
 def _greedy(cell, by_cell, keys, starts, stride_x, stride_y, p, n, group, r2):
     m = len(p)
     kept = np.zeros(m, np.bool_)
@@ -40,7 +27,7 @@ def _greedy(cell, by_cell, keys, starts, stride_x, stride_y, p, n, group, r2):
             dx = (dxy // 3 + 1) % 3 - 1
             dy = (dxy % 3 + 1) % 3 - 1
             base = cell[i] + dx * stride_x + dy * stride_y
-            c = _lower(keys, base - 1)
+            c = np.searchsorted(keys, base - 1)
             while ok and c < len(keys) and keys[c] <= base + 1:
                 for jj in range(starts[c], starts[c + 1]):
                     j = by_cell[jj]
