@@ -232,7 +232,7 @@ def test_block_culling_is_conservative():
         valid = np.zeros(n, np.bool_)
         _preprocess(m, q, s, o, sh, 1, cam.viewmat, cam.K, 40, 30, 0.01, 1e10, EPS2D, False, rec, rec.view(np.int32),
                     np.empty(n, np.float32), valid, 1, np.zeros(1, np.int64), np.zeros(0, np.int32),
-                    np.zeros(0, np.bool_), CULL_GRAIN)
+                    np.zeros(0, np.bool_), CULL_GRAIN, False, np.zeros(4))
         vis_blocks = np.unique(np.flatnonzero(valid) // CULL_GRAIN)
         assert keep[vis_blocks].all()
         dropped_some |= not keep.all()

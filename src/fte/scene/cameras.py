@@ -1,4 +1,4 @@
-"""Pinhole camera model (OpenCV convention) shared by the renderers.
+"""Camera models (OpenCV conventions) shared by the renderers: pinhole and fisheye.
 
 Conventions (see DESIGN.md):
 
@@ -9,6 +9,10 @@ Conventions (see DESIGN.md):
 * Pixel coordinates are continuous, ``u = fx x/z + cx``, ``v = fy y/z + cy``; pixel ``(row i, col j)``
   covers ``[j, j+1) x [i, i+1)`` and its centre is ``(j + 0.5, i + 0.5)`` (as in gsplat). A centred
   principal point is therefore ``(W/2, H/2)``; ``floor(u), floor(v)`` is the pixel a point falls in.
+* ``model="fisheye"``: the Kannala-Brandt / OpenCV fisheye model (``cv2.fisheye``; Spot's
+  ``kannala_brandt`` body cameras): ``theta = atan2(r, z)`` with ``r = sqrt(x^2 + y^2)``,
+  ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
+  ``u = fx theta_d x / r + cx``, ``v = fy theta_d y / r + cy`` (the same ``K``).
 """
 
 from __future__ import annotations
@@ -28,7 +32,53 @@ __all__ = [
     "stack_cameras",
     "perturb_viewmats",
     "project_points",
+    "fisheye_project",
+    "CAMERA_MODELS",
 ]
+
+#: Projection models a :class:`Camera` (and both renderers) know.
+CAMERA_MODELS = ("pinhole", "fisheye")
+
+
+def _distortion(model: str, distortion, where: str) -> tuple[float, float, float, float]:
+    if model not in CAMERA_MODELS:
+        raise input_error(where, "model", f"expected one of {CAMERA_MODELS}, got {model!r}")
+    if distortion is None:
+        return (0.0, 0.0, 0.0, 0.0)
+    d = np.asarray(distortion, dtype=np.float64).reshape(-1)
+    if d.shape != (4,) or not np.all(np.isfinite(d)):
+        raise input_error(where, "distortion", f"expected 4 finite fisheye coefficients k1..k4, got {distortion}")
+    if model == "pinhole" and np.any(d != 0):
+        raise input_error(where, "distortion", "a pinhole camera takes no distortion (use model: fisheye)")
+    return tuple(float(x) for x in d)
+
+
+def fisheye_project(points_cam: np.ndarray, K: np.ndarray, distortion=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """Kannala-Brandt (OpenCV fisheye) projection of camera-frame points.
+
+    Parameters
+    ----------
+    points_cam : (..., 3) camera frame (OpenCV axes), m
+    K : (3, 3) intrinsics, pixels
+    distortion : (4,) k1..k4
+
+    Returns
+    -------
+    (..., 2) float64 continuous pixel coordinates (as ``cv2.fisheye.projectPoints`` for points with
+    z > 0; defined for every direction but the backward axis, as the model is).
+    """
+    p = np.asarray(points_cam, dtype=np.float64)
+    k1, k2, k3, k4 = _distortion("fisheye", distortion, "fisheye_project")
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    r = np.hypot(x, y)
+    th = np.arctan2(r, z)
+    t2 = th * th
+    thd = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # on the axis theta_d / r -> 1 / z
+        s = np.where(r > 1e-12 * np.abs(z), thd / np.where(r > 0, r, 1.0), 1.0 / z)
+    K = np.asarray(K, dtype=np.float64)
+    return np.stack([K[0, 0] * s * x + K[0, 2], K[1, 1] * s * y + K[1, 2]], axis=-1)
 
 
 def intrinsics_from_fov(
@@ -181,14 +231,17 @@ def perturb_viewmats(
     return out[0] if single else out
 
 
-def project_points(viewmats: np.ndarray, Ks: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project world points into many cameras.
+def project_points(viewmats: np.ndarray, Ks: np.ndarray, points: np.ndarray, model: str = "pinhole",
+                   distortion=None) -> tuple[np.ndarray, np.ndarray]:
+    """Project world points into many cameras (of one model).
 
     Parameters
     ----------
     viewmats : (C, 4, 4) world-to-camera
     Ks : (C, 3, 3) or (3, 3) intrinsics
     points : (N, 3) world frame, m
+    model : "pinhole" or "fisheye"
+    distortion : (4,) fisheye k1..k4 (default zeros)
 
     Returns
     -------
@@ -201,18 +254,22 @@ def project_points(viewmats: np.ndarray, Ks: np.ndarray, points: np.ndarray) -> 
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise input_error("project_points", "points", f"expected (N, 3), got {p.shape}")
+    dist = _distortion(model, distortion, "project_points")
     pc = np.einsum("cij,nj->cni", v[:, :3, :3], p) + v[:, None, :3, 3]
     z = pc[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uvw = np.einsum("cij,cnj->cni", k, pc)
-        uv = uvw[..., :2] / z[..., None]
+    if model == "fisheye":
+        uv = np.stack([fisheye_project(pc[c], k[c], dist) for c in range(len(v))]) if len(v) else np.zeros((0, len(p), 2))
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uvw = np.einsum("cij,cnj->cni", k, pc)
+            uv = uvw[..., :2] / z[..., None]
     uv[z <= 0] = np.nan
     return uv, z
 
 
 @dataclass(frozen=True, eq=False)
 class Camera:
-    """A pinhole camera (OpenCV axes), as used by every renderer.
+    """A pinhole or fisheye camera (OpenCV axes), as used by every renderer.
 
     Attributes
     ----------
@@ -224,6 +281,10 @@ class Camera:
         Image size, pixels.
     name : str
         Camera name (used for output keys such as ``images_0`` or ``rgb_<name>``).
+    model : {"pinhole", "fisheye"}
+        Projection model (see the module docstring); ``K`` is used by both.
+    distortion : (4,) tuple of float
+        Fisheye coefficients k1..k4 (zeros: the equidistant model); a pinhole camera has none.
     """
 
     K: np.ndarray
@@ -231,6 +292,8 @@ class Camera:
     height: int
     width: int
     name: str = "camera"
+    model: str = "pinhole"
+    distortion: tuple = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self):
         k = np.array(self.K, dtype=np.float64)
@@ -244,6 +307,7 @@ class Camera:
             raise input_error(f"Camera {self.name!r}", "viewmat", f"expected (4, 4), got {v.shape}")
         if int(self.height) <= 0 or int(self.width) <= 0:
             raise input_error(f"Camera {self.name!r}", "height/width", f"expected positive, got {self.height}x{self.width}")
+        object.__setattr__(self, "distortion", _distortion(self.model, self.distortion, f"Camera {self.name!r}"))
         k.flags.writeable = False
         v = v.copy()
         v.flags.writeable = False
@@ -284,14 +348,18 @@ class Camera:
         fov_y: float = np.deg2rad(60.0),
         K: np.ndarray | None = None,
         name: str = "camera",
+        model: str = "pinhole",
+        distortion=None,
     ) -> "Camera":
         """Camera at ``eye`` (3,) looking at ``target`` (3,), world ``up`` shown upwards (-v).
 
-        ``K`` (3, 3) overrides the field of view ``fov_y`` (rad).
+        ``K`` (3, 3) overrides the field of view ``fov_y`` (rad); ``model``/``distortion`` as the
+        class's.
         """
         vm = look_at_viewmats(np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64), up)
         k = intrinsics_from_fov(width, height, fov_y) if K is None else K
-        return cls(K=k, viewmat=vm, height=height, width=width, name=name)
+        return cls(K=k, viewmat=vm, height=height, width=width, name=name, model=model,
+                   distortion=(0.0, 0.0, 0.0, 0.0) if distortion is None else tuple(distortion))
 
     # -- frames -------------------------------------------------------------------------------
     @property
@@ -318,6 +386,9 @@ class Camera:
     @property
     def fov(self) -> tuple[float, float]:
         """Full ``(fov_x, fov_y)`` fields of view, rad (for a centred principal point)."""
+        if self.model == "fisheye":
+            return (2.0 * _fisheye_theta(0.5 * self.width / self.K[0, 0], self.distortion),
+                    2.0 * _fisheye_theta(0.5 * self.height / self.K[1, 1], self.distortion))
         return (
             float(2.0 * np.arctan(0.5 * self.width / self.K[0, 0])),
             float(2.0 * np.arctan(0.5 * self.height / self.K[1, 1])),
@@ -342,7 +413,7 @@ class Camera:
             ``(j + 0.5, i + 0.5)``); ``nan`` for points with z <= 0
         depth : (N,) float64, camera z, m
         """
-        uv, z = project_points(self.viewmat[None], self.K[None], np.atleast_2d(points))
+        uv, z = project_points(self.viewmat[None], self.K[None], np.atleast_2d(points), self.model, self.distortion)
         return uv[0], z[0]
 
     def in_image(self, uv: np.ndarray) -> np.ndarray:
@@ -364,7 +435,8 @@ class Camera:
         See :func:`perturb_viewmats` for the exact composition; intrinsics are kept.
         """
         vm = perturb_viewmats(self.viewmat, np.asarray(trans, float), np.asarray(rotvec, float), frame)
-        return Camera(K=self.K, viewmat=vm, height=self.height, width=self.width, name=name or self.name)
+        return Camera(K=self.K, viewmat=vm, height=self.height, width=self.width, name=name or self.name,
+                      model=self.model, distortion=self.distortion)
 
     def perturbed_many(
         self,
@@ -374,11 +446,12 @@ class Camera:
     ) -> list["Camera"]:
         """``M`` perturbed copies from ``trans`` (M, 3) m and ``rotvecs`` (M, 3) rad (one vectorised op)."""
         vms = perturb_viewmats(self.viewmat[None], np.atleast_2d(trans), np.atleast_2d(rotvecs), frame)
-        return [Camera(K=self.K, viewmat=v, height=self.height, width=self.width, name=self.name) for v in vms]
+        return [self.with_viewmat(v) for v in vms]
 
     def with_viewmat(self, viewmat: np.ndarray) -> "Camera":
-        """Same intrinsics and size, another (4, 4) world-to-camera pose."""
-        return Camera(K=self.K, viewmat=viewmat, height=self.height, width=self.width, name=self.name)
+        """Same intrinsics, model and size, another (4, 4) world-to-camera pose."""
+        return Camera(K=self.K, viewmat=viewmat, height=self.height, width=self.width, name=self.name,
+                      model=self.model, distortion=self.distortion)
 
     def scaled(self, factor: float) -> "Camera":
         """Same pose, image resized by ``factor`` (intrinsics scaled so the view is unchanged)."""
@@ -387,7 +460,21 @@ class Camera:
         k[0] *= w / self.width
         k[1] *= h / self.height
         k[2] = (0.0, 0.0, 1.0)
-        return Camera(K=k, viewmat=self.viewmat, height=h, width=w, name=self.name)
+        # both models are linear in K after the (size-independent) angular part
+        return Camera(K=k, viewmat=self.viewmat, height=h, width=w, name=self.name, model=self.model,
+                      distortion=self.distortion)
+
+
+def _fisheye_theta(theta_d: float, distortion) -> float:
+    """The angle ``theta`` whose distorted angle is ``theta_d`` (Newton on the K-B polynomial)."""
+    k1, k2, k3, k4 = distortion
+    th = float(theta_d)
+    for _ in range(30):
+        t2 = th * th
+        f = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - theta_d
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        th -= f / df
+    return float(th)
 
 
 def stack_cameras(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:

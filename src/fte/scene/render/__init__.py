@@ -1,7 +1,8 @@
 """Gaussian-splat renderers behind one signature.
 
 Every renderer is a function ``render(means (N,3), quats_wxyz (N,4), scales (N,3), opacities (N,),
-sh (N,K,3), viewmat (4,4), K (3,3), width, height, *, background, near, far, sh_degree, antialiased) ->
+sh (N,K,3), viewmat (4,4), K (3,3), width, height, *, background, near, far, sh_degree, antialiased,
+camera_model, distortion) ->
 RenderResult`` (``rgb`` (H,W,3), ``alpha`` (H,W), ``depth`` (H,W) expected view z). See
 :mod:`fte.scene.render.cpu` for the conventions (OpenCV cameras, pixel centres at +0.5).
 
@@ -61,5 +62,7 @@ def render_scene(scene: "GaussianScene", camera: "Camera", renderer: str = "auto
     ``antialiased`` defaults to the scene's own flag)."""
     fn = get_renderer(renderer)
     kw.setdefault("antialiased", bool(getattr(scene, "antialiased", False)))
+    kw.setdefault("camera_model", getattr(camera, "model", "pinhole"))
+    kw.setdefault("distortion", getattr(camera, "distortion", None))
     return fn(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
               camera.viewmat, camera.K, camera.width, camera.height, **kw)

@@ -82,6 +82,7 @@ __all__ = [
     "T_MIN",
     "NEAR_PLANE",
     "FAR_PLANE",
+    "camera_model_args",
 ]
 
 #: Tile edge in pixels (as the reference).
@@ -288,10 +289,12 @@ def eval_sh_numba(sh: np.ndarray, dirs: np.ndarray, degree: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, parallel=True)
 def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height, near, far,
-                eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr, outmap, keep, grain):
+                eps2d, antialiased, rec, reci, depth, valid, nthreads, ctr, outmap, keep, grain,
+                fisheye, dist):
     """Records of Gaussians ``k`` written to slot ``outmap[k]`` (``outmap`` empty: slot ``k``),
     in chunks of ``grain``; chunk ``c`` is skipped (its slots left as they are, so ``valid``
-    must start False) where ``keep`` is not empty and ``keep[c]`` is False."""
+    must start False) where ``keep`` is not empty and ``keep[c]`` is False. ``fisheye``: the
+    Kannala-Brandt projection with ``dist`` (4,) = k1..k4 instead of the pinhole one."""
     n = means.shape[0]
     nchunks = (n + grain - 1) // grain
     remap = outmap.shape[0] > 0
@@ -311,6 +314,7 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
     lim_y_pos = (height - cy) / fy + _FOV_CLAMP_EXTRA * tan_y
     lim_y_neg = cy / fy + _FOV_CLAMP_EXTRA * tan_y
     log_amin = math.log(ALPHA_MIN)
+    k1, k2d, k3, k4 = dist[0], dist[1], dist[2], dist[3]
     for _w in prange(nthreads):
         while True:
             c = _fetch_add(ctr, 0, 1)
@@ -333,16 +337,55 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
                 # opacity-aware extent: o exp(-q/2) >= 1/255  <=>  q <= k2 = 2 ln(255 o)
                 k2 = 2.0 * (math.log(op) - log_amin)
                 inv_z = 1.0 / tz
-                u = fx * tx * inv_z + cx
-                v = fy * ty * inv_z + cy
-                xz = min(lim_x_pos, max(-lim_x_neg, tx * inv_z))
-                yz = min(lim_y_pos, max(-lim_y_neg, ty * inv_z))
-                # cheap, conservative off-screen test before the covariance: the Jacobian row
-                # j_x = (fx/z, 0, -fx xz/z) gives Sigma2d_xx <= |j_x|^2 max(s)^2 (likewise y)
                 s0, s1, s2 = np.float64(scales[k, 0]), np.float64(scales[k, 1]), np.float64(scales[k, 2])
                 smax2 = max(s0 * s0, s1 * s1, s2 * s2)
-                rxb = math.sqrt(k2 * (smax2 * (fx * inv_z) * (fx * inv_z) * (1.0 + xz * xz) + eps2d)) + 2 * _BOX_MARGIN
-                ryb = math.sqrt(k2 * (smax2 * (fy * inv_z) * (fy * inv_z) * (1.0 + yz * yz) + eps2d)) + 2 * _BOX_MARGIN
+                if fisheye:
+                    # Kannala-Brandt: u = fx sc x + cx with sc = theta_d / r; the EWA Jacobian is
+                    # that map's exact derivative at the mean (as gsplat's fisheye path, with
+                    # the k1..k4 terms; no field-of-view clamp, as there)
+                    rr2 = tx * tx + ty * ty
+                    rr = math.sqrt(rr2)
+                    q2 = rr2 + tz * tz
+                    th = math.atan2(rr, tz)
+                    th2 = th * th
+                    thd = th * (1.0 + th2 * (k1 + th2 * (k2d + th2 * (k3 + th2 * k4))))
+                    dthd = 1.0 + th2 * (3.0 * k1 + th2 * (5.0 * k2d + th2 * (7.0 * k3 + th2 * 9.0 * k4)))
+                    if rr > 1e-4 * tz:
+                        sc = thd / rr
+                        dsr = (dthd * tz / q2 - sc) / rr2  # (d sc / d r) / r
+                    else:  # near the axis: the series of theta_d / r in r (no cancellation)
+                        sc = inv_z * (1.0 + (k1 - 1.0 / 3.0) * rr2 * inv_z * inv_z)
+                        dsr = 2.0 * (k1 - 1.0 / 3.0) * inv_z * inv_z * inv_z
+                    dsz = -dthd / q2  # d sc / d z
+                    u = fx * sc * tx + cx
+                    v = fy * sc * ty + cy
+                    j00 = fx * (sc + tx * tx * dsr)
+                    j01 = fx * tx * ty * dsr
+                    j02 = fx * tx * dsz
+                    j10 = fy * tx * ty * dsr
+                    j11 = fy * (sc + ty * ty * dsr)
+                    j12 = fy * ty * dsz
+                    # off-screen test: Sigma2d_xx <= |j_x|^2 max(s)^2 (likewise y)
+                    rxb = math.sqrt(k2 * (smax2 * (j00 * j00 + j01 * j01 + j02 * j02) + eps2d)) + 2 * _BOX_MARGIN
+                    ryb = math.sqrt(k2 * (smax2 * (j10 * j10 + j11 * j11 + j12 * j12) + eps2d)) + 2 * _BOX_MARGIN
+                else:
+                    u = fx * tx * inv_z + cx
+                    v = fy * ty * inv_z + cy
+                    xz = min(lim_x_pos, max(-lim_x_neg, tx * inv_z))
+                    yz = min(lim_y_pos, max(-lim_y_neg, ty * inv_z))
+                    # cheap, conservative off-screen test before the covariance: the Jacobian row
+                    # j_x = (fx/z, 0, -fx xz/z) gives Sigma2d_xx <= |j_x|^2 max(s)^2 (likewise y)
+                    rxb = math.sqrt(k2 * (smax2 * (fx * inv_z) * (fx * inv_z) * (1.0 + xz * xz) + eps2d)) + 2 * _BOX_MARGIN
+                    ryb = math.sqrt(k2 * (smax2 * (fy * inv_z) * (fy * inv_z) * (1.0 + yz * yz) + eps2d)) + 2 * _BOX_MARGIN
+                    # Jacobian at the (clamped) mean
+                    xc = tz * xz
+                    yc = tz * yz
+                    j00 = fx * inv_z
+                    j01 = 0.0
+                    j02 = -fx * xc * inv_z * inv_z
+                    j10 = 0.0
+                    j11 = fy * inv_z
+                    j12 = -fy * yc * inv_z * inv_z
                 if u + rxb - 0.5 < 0.0 or v + ryb - 0.5 < 0.0 or u - rxb - 0.5 > width - 1.0 or v - ryb - 0.5 > height - 1.0:
                     continue
                 # quaternion (w, x, y, z) -> rotation
@@ -365,20 +408,13 @@ def _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, hei
                 m00, m01, m02 = g00 * s0, g01 * s1, g02 * s2
                 m10, m11, m12 = g10 * s0, g11 * s1, g12 * s2
                 m20, m21, m22 = g20 * s0, g21 * s1, g22 * s2
-                # Jacobian at the (clamped) mean
-                xc = tz * xz
-                yc = tz * yz
-                j00 = fx * inv_z
-                j02 = -fx * xc * inv_z * inv_z
-                j11 = fy * inv_z
-                j12 = -fy * yc * inv_z * inv_z
-                # A = J W (2x3), W the view rotation
-                a00 = j00 * r00 + j02 * r20
-                a01 = j00 * r01 + j02 * r21
-                a02 = j00 * r02 + j02 * r22
-                a10 = j11 * r10 + j12 * r20
-                a11 = j11 * r11 + j12 * r21
-                a12 = j11 * r12 + j12 * r22
+                # A = J W (2x3), W the view rotation (the pinhole's zero j01, j10 add exact zeros)
+                a00 = j00 * r00 + j01 * r10 + j02 * r20
+                a01 = j00 * r01 + j01 * r11 + j02 * r21
+                a02 = j00 * r02 + j01 * r12 + j02 * r22
+                a10 = j10 * r00 + j11 * r10 + j12 * r20
+                a11 = j10 * r01 + j11 * r11 + j12 * r21
+                a12 = j10 * r02 + j11 * r12 + j12 * r22
                 # B = A M (2x3); Sigma2d = B B^T
                 b00 = a00 * m00 + a01 * m10 + a02 * m20
                 b01 = a00 * m01 + a01 * m11 + a02 * m21
@@ -787,6 +823,18 @@ def _check_args(means, quats_wxyz, scales, opacities, sh, viewmat, K, width, hei
     return means, quats, scales, opacities, sh, deg, viewmat, K, width, height, bg
 
 
+def camera_model_args(camera_model: str = "pinhole", distortion=None) -> tuple[bool, np.ndarray]:
+    """``(fisheye, dist (4,) float64)`` of a camera model and its k1..k4 (checked)."""
+    if camera_model not in ("pinhole", "fisheye"):
+        raise input_error("render", "camera_model", f"expected 'pinhole' or 'fisheye', got {camera_model!r}")
+    d = np.zeros(4) if distortion is None else np.asarray(distortion, dtype=np.float64).reshape(-1)
+    if d.shape != (4,) or not np.all(np.isfinite(d)):
+        raise input_error("render", "distortion", f"expected 4 finite coefficients k1..k4, got {distortion}")
+    if camera_model == "pinhole" and np.any(d != 0):
+        raise input_error("render", "distortion", "a pinhole camera takes no distortion")
+    return camera_model == "fisheye", np.ascontiguousarray(d)
+
+
 def render(
     means: np.ndarray,
     quats_wxyz: np.ndarray,
@@ -803,8 +851,10 @@ def render(
     far: float = FAR_PLANE,
     sh_degree: int | None = None,
     antialiased: bool = False,
+    camera_model: str = "pinhole",
+    distortion: Sequence[float] | np.ndarray | None = None,
 ) -> RenderResult:
-    """Render 3D Gaussians into one pinhole camera on the CPU (numba, all cores).
+    """Render 3D Gaussians into one pinhole or fisheye camera on the CPU (numba, all cores).
 
     Args:
         means: (N, 3) Gaussian centres, world frame, m.
@@ -826,6 +876,10 @@ def render(
             each opacity is multiplied by ``sqrt(det(S) / det(S + eps2d I))``, ``S`` the 2D
             covariance before the 0.3 px^2 dilation, so the dilation does not add energy. Scenes
             trained that way (spz flag ``antialiased``) need it.
+        camera_model: ``"pinhole"`` or ``"fisheye"`` (Kannala-Brandt, see
+            :mod:`fte.scene.cameras`): each Gaussian's mean goes through the model and its
+            covariance through the model's Jacobian at the mean (EWA, as gsplat's fisheye path).
+        distortion: (4,) fisheye k1..k4 (default zeros, the equidistant model).
 
     Returns:
         RenderResult with ``rgb`` (H, W, 3) float32, ``alpha`` (H, W) float32 (``1 - T``), and
@@ -838,6 +892,7 @@ def render(
     (means, quats, scales, opacities, sh, deg, viewmat, K, width, height, bg) = _check_args(
         means, quats_wxyz, scales, opacities, sh, viewmat, K, width, height, background, near, far,
         sh_degree)
+    fisheye, dist = camera_model_args(camera_model, distortion)
     n = means.shape[0]
     tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
     tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
@@ -855,7 +910,7 @@ def render(
     if n:
         _preprocess(means, quats, scales, opacities, sh, deg, viewmat, K, width, height,
                     float(near), float(far), EPS2D, bool(antialiased), rec, reci, depth, valid, nthreads,
-                    ctr[0:1], _NO_MAP, _NO_KEEP, _GRAIN)
+                    ctr[0:1], _NO_MAP, _NO_KEEP, _GRAIN, fisheye, dist)
     ids = np.flatnonzero(valid).astype(np.int32)
     # depths are > near > 0, so their IEEE bits sort like the values
     order = _radix_argsort_u32(depth[ids].view(np.uint32), nthreads, ctr[1:9])
@@ -874,6 +929,8 @@ def render_scene(scene: "GaussianScene", camera: "Camera", **kw) -> RenderResult
     ``antialiased``; the latter defaults to the scene's own ``antialiased`` flag).
     """
     kw.setdefault("antialiased", scene_antialiased(scene))
+    kw.setdefault("camera_model", getattr(camera, "model", "pinhole"))
+    kw.setdefault("distortion", getattr(camera, "distortion", None))
     return render(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
                   camera.viewmat, camera.K, camera.width, camera.height, **kw)
 

@@ -79,6 +79,7 @@ from .cpu import (
     _gather_sorted,
     _power,
     _preprocess,
+    camera_model_args,
     _unpack_box,
 )
 
@@ -178,6 +179,7 @@ class _StaticView:
     K: np.ndarray
     width: int
     height: int
+    cam_model: tuple  # (fisheye, k1..k4 bytes): the projection the records were made with
     m_s: int  # visible static Gaussians
     srec_all: np.ndarray  # (m_s + capacity, NREC) int32: static sorted records, then the parts'
     ts_s: np.ndarray
@@ -679,23 +681,26 @@ class IncrementalRenderer:
             self._parts_deg = deg
         return self._parts_arrays, self._parts_bits, keys
 
-    def _project(self, arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr):
+    def _project(self, arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr, cam=(False, None)):
         """Records of ``arrays`` (the static scene: frustum-culled by blocks, into the original
-        slots; ``valid`` must be False on entry)."""
+        slots; ``valid`` must be False on entry). ``cam``: ``(fisheye, dist (4,))``."""
         means, quats, scales, opac, sh = arrays
         if not len(means):
             return
+        fisheye, dist = cam[0], (np.zeros(4) if cam[1] is None else cam[1])
         if arrays is self._static:
             outmap, grain = self._perm, CULL_GRAIN
-            keep = self._blocks.keep(viewmat, K, width, height, self.near, self.far, EPS2D)
+            # the block test's half-spaces are the pinhole frustum's: a fisheye keeps every block
+            keep = (np.ones(len(self._blocks.radius), np.bool_) if fisheye
+                    else self._blocks.keep(viewmat, K, width, height, self.near, self.far, EPS2D))
         else:
             outmap, keep, grain = _NO_MAP, _NO_KEEP, _GRAIN
         deg = self.sh_degree if arrays is self._static else self._parts_deg
         _preprocess(means, quats, scales, opac, sh, deg, viewmat, K, width, height,
                     self.near, self.far, EPS2D, self.antialiased, rec, reci, depth, valid,
-                    numba.get_num_threads(), ctr, outmap, keep, grain)
+                    numba.get_num_threads(), ctr, outmap, keep, grain, bool(fisheye), dist)
 
-    def _sorted(self, arrays, viewmat, K, width, height):
+    def _sorted(self, arrays, viewmat, K, width, height, cam=(False, None)):
         """Project, depth-sort and gather: (ids (m,), sorted records (m, NREC) int32, boxes (m, 2))."""
         n = len(arrays[0])
         rec = np.empty((n, _NREC), np.float32)
@@ -704,7 +709,7 @@ class IncrementalRenderer:
         valid = np.zeros(n, np.bool_)
         ctr = np.zeros(16, np.int64)
         nt = numba.get_num_threads()
-        self._project(arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr[0:1])
+        self._project(arrays, viewmat, K, width, height, rec, reci, depth, valid, ctr[0:1], cam)
         ids = np.flatnonzero(valid).astype(np.int32)
         order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
@@ -712,8 +717,9 @@ class IncrementalRenderer:
 
     # -- rendering -------------------------------------------------------------------------
     def render(self, camera: Hashable, viewmat: np.ndarray, K: np.ndarray, width: int, height: int,
-               parts: Sequence[Part] = (), *, reuse: bool = True) -> RenderResult:
-        """One frame: the static scene and ``parts`` seen by a pinhole camera.
+               parts: Sequence[Part] = (), *, reuse: bool = True, camera_model: str = "pinhole",
+               distortion=None) -> RenderResult:
+        """One frame: the static scene and ``parts`` seen by a pinhole or fisheye camera.
 
         Parameters
         ----------
@@ -727,6 +733,7 @@ class IncrementalRenderer:
         reuse : bool
             Keep and reuse the static projection and the last frame for this camera (for a camera
             that stays put across frames). ``False`` for a camera that moves every frame.
+        camera_model, distortion : as :func:`fte.scene.render.cpu.render`.
 
         Returns
         -------
@@ -740,17 +747,19 @@ class IncrementalRenderer:
             raise input_error("IncrementalRenderer.render", "viewmat/K", "expected (4, 4) and (3, 3) with fx, fy > 0")
         if not (0 < width <= _MAX_SIZE and 0 < height <= _MAX_SIZE):
             raise input_error("IncrementalRenderer.render", "width/height", f"expected 1..{_MAX_SIZE}, got {width}x{height}")
+        cam = camera_model_args(camera_model, distortion)
         arrays, bits, keys = self._parts(parts)
         if not reuse:
             self._views.pop(camera, None)
-            return self._render_full(arrays, viewmat, K, width, height)
+            return self._render_full(arrays, viewmat, K, width, height, cam)
         view = self._views.get(camera)
+        ckey = (cam[0], cam[1].tobytes())
         if view is None or not (np.array_equal(view.viewmat, viewmat) and np.array_equal(view.K, K)
-                                and view.width == width and view.height == height):
-            view = self._views[camera] = self._static_view(viewmat, K, width, height)
+                                and view.width == width and view.height == height and view.cam_model == ckey):
+            view = self._views[camera] = self._static_view(viewmat, K, width, height, cam)
         return self._render_cached(view, arrays, bits, keys)
 
-    def _render_full(self, arrays, viewmat, K, width, height) -> RenderResult:
+    def _render_full(self, arrays, viewmat, K, width, height, cam=(False, None)) -> RenderResult:
         """The full pipeline over static + parts in one record buffer (the concatenated scene's
         indices), without concatenating the scene."""
         n_s, n_d = self.n_static, len(arrays[0])
@@ -765,9 +774,9 @@ class IncrementalRenderer:
         ctr = np.zeros(16, np.int64)
         nt = numba.get_num_threads()
         self._project(self._static, viewmat, K, width, height, rec[:n_s], reci[:n_s], depth[:n_s], valid[:n_s],
-                      ctr[0:1])
+                      ctr[0:1], cam)
         self._project(arrays, viewmat, K, width, height, rec[n_s:], reci[n_s:], depth[n_s:], valid[n_s:],
-                      ctr[13:14])
+                      ctr[13:14], cam)
         ids = np.flatnonzero(valid).astype(np.int32)
         order = _argsort_u32(depth[ids].view(np.uint32))
         sreci, boxes = _gather_sorted(ids[order], reci, nt, ctr[9:10])
@@ -779,12 +788,14 @@ class IncrementalRenderer:
                         tiles_x, self.background, rgb, alpha, dimg, nt, ctr[12:13])
         return RenderResult(rgb=rgb, alpha=alpha, depth=dimg)
 
-    def _static_view(self, viewmat, K, width, height) -> _StaticView:
+    def _static_view(self, viewmat, K, width, height, cam=(False, None)) -> _StaticView:
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
-        _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height)
+        _, sreci, boxes = self._sorted(self._static, viewmat, K, width, height, cam)
         ts_s, lists_s = _bin_tiles16(boxes, tiles_x, n_tiles)
-        return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height, m_s=len(sreci),
+        return _StaticView(viewmat=viewmat.copy(), K=K.copy(), width=width, height=height,
+                           cam_model=(bool(cam[0]), (np.zeros(4) if cam[1] is None else cam[1]).tobytes()),
+                           m_s=len(sreci),
                            srec_all=sreci, ts_s=ts_s, lists_s=lists_s,
                            zs_s=np.ascontiguousarray(sreci.view(np.float32)[lists_s, _R_Z]),
                            rgb=np.empty((height, width, 3), np.float32),
@@ -798,7 +809,8 @@ class IncrementalRenderer:
         tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
         n_tiles = tiles_x * ((height + TILE_SIZE - 1) // TILE_SIZE)
         nt = numba.get_num_threads()
-        ids_d, sreci_d, boxes_d = self._sorted(arrays, view.viewmat, view.K, width, height)
+        ids_d, sreci_d, boxes_d = self._sorted(arrays, view.viewmat, view.K, width, height,
+                                               (view.cam_model[0], np.frombuffer(view.cam_model[1])))
         m_s, m_d = view.m_s, len(sreci_d)
         if len(view.srec_all) < m_s + m_d:  # room for the parts' records after the static ones
             grown = np.empty((m_s + max(m_d, 2 * (len(view.srec_all) - m_s)), _NREC), np.int32)
