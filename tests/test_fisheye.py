@@ -158,3 +158,19 @@ def test_gray_replicated_matches_opencv():
     im = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
     ref = cv2.cvtColor(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2BGR)
     np.testing.assert_array_equal(gray_replicated(im), ref)
+
+
+def test_gsplat_args_of_a_fisheye():
+    """The gsplat call of a fisheye (no CUDA needed): the classic EWA fisheye without distortion,
+    gsplat's distortion path (radial_coeffs, which gsplat accepts only with with_ut) with it."""
+    from fte.scene.render.gsplat_backend import to_gsplat_args
+
+    sc, _ = _pattern([0, 30], [0])
+    a = (sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, np.eye(4), K_FE, 320, 240)
+    plain = to_gsplat_args(*a, camera_model="fisheye")
+    assert plain["camera_model"] == "fisheye" and "radial_coeffs" not in plain and "with_ut" not in plain
+    kw = to_gsplat_args(*a, camera_model="fisheye", distortion=D_FE)
+    assert kw["with_ut"] and kw["with_eval3d"] and not kw["packed"]
+    np.testing.assert_allclose(kw["radial_coeffs"], np.array([D_FE], np.float32))
+    with pytest.raises(Exception):
+        to_gsplat_args(*a, camera_model="pinhole", distortion=D_FE)

@@ -105,19 +105,42 @@ class LookAt(_Model):
     up: Vec3 = (0.0, 0.0, 1.0)
 
 
+class SensorSize(_Model):
+    """The sensor's own image size, pixels (a camera rendered there and shrunk to its output size)."""
+
+    width: int = Field(..., ge=8, le=8192)
+    height: int = Field(..., ge=8, le=8192)
+
+
 class CameraConfig(_Model):
     """A camera: scene-mounted (``mount: world``, placed by ``look_at`` or ``pose`` =
-    world_from_camera) or on the wrist (``mount: wrist``, ``pose`` = end_effector_from_camera, the
-    hand-eye transform). OpenCV axes (x right, y down, z forward). ``perturb``: a bounded per-demo
-    viewpoint change about the camera's centre (scene cameras); ``jitter``: per-frame noise on top.
+    world_from_camera), on the wrist (``mount: wrist``, ``pose`` = end_effector_from_camera, the
+    hand-eye transform) or rigid with a robot link (``mount: link``, ``link`` a URDF link name,
+    ``pose`` = link_from_camera; posed per frame by forward kinematics of the demo's joints, so it
+    needs a ``robot``; the base link, e.g. the Spot's ``body``, is a fixed camera). OpenCV axes (x
+    right, y down, z forward). ``perturb``: a bounded per-demo viewpoint change about the camera's
+    centre (world cameras); ``jitter``: per-frame noise on top.
+
+    ``model``: ``pinhole`` or ``fisheye`` (Kannala-Brandt / OpenCV fisheye, ``distortion`` =
+    ``[k1, k2, k3, k4]``; Spot's ``kannala_brandt`` body cameras). ``sensor``: render at the
+    sensor's size (``intrinsics`` are then the sensor's) and shrink to ``width x height`` by area
+    averaging (OpenCV ``INTER_AREA``, as the Spot rollout does). ``color: gray``: the sensor gives
+    luma (OpenCV ``RGB2GRAY``), stored in all three channels (``GRAY2BGR``), as a greyscale Spot
+    body camera reaches a policy through the SDK and the authors' ``image_to_cv``.
     """
 
     name: str
-    mount: Literal["world", "wrist"] = "world"
+    mount: Literal["world", "wrist", "link"] = "world"
+    #: The robot link (URDF link name) a ``mount: link`` camera is fixed to.
+    link: str | None = None
     width: int = Field(320, ge=8, le=4096)
     height: int = Field(240, ge=8, le=4096)
     fov_y_deg: float = Field(60.0, gt=1.0, lt=179.0)
     intrinsics: tuple[float, float, float, float] | None = None
+    model: Literal["pinhole", "fisheye"] = "pinhole"
+    distortion: tuple[float, float, float, float] | None = None
+    sensor: SensorSize | None = None
+    color: Literal["rgb", "gray"] = "rgb"
     look_at: LookAt | None = None
     pose: Pose | None = None
     perturb: Bounded | None = None
@@ -130,9 +153,23 @@ class CameraConfig(_Model):
     def _placement(self):
         if self.mount == "world" and (self.look_at is None) == (self.pose is None):
             raise ValueError(f"camera {self.name!r}: give exactly one of look_at or pose")
-        if self.mount == "wrist" and self.look_at is not None:
-            raise ValueError(f"camera {self.name!r}: a wrist camera is placed by pose (end effector to camera)")
+        if self.mount in ("wrist", "link") and self.look_at is not None:
+            raise ValueError(f"camera {self.name!r}: a {self.mount} camera is placed by pose "
+                             f"({'end effector' if self.mount == 'wrist' else 'link'} to camera)")
+        if (self.mount == "link") != (self.link is not None):
+            raise ValueError(f"camera {self.name!r}: 'link' names the robot link of a 'mount: link' camera "
+                             f"(and only of one)")
+        if self.distortion is not None and self.model != "fisheye":
+            raise ValueError(f"camera {self.name!r}: 'distortion' (k1..k4) is for model: fisheye")
+        if self.sensor is not None and (self.sensor.width < self.width or self.sensor.height < self.height):
+            raise ValueError(f"camera {self.name!r}: the output size {self.width}x{self.height} must not exceed "
+                             f"the sensor's {self.sensor.width}x{self.sensor.height} (area resizing shrinks)")
         return self
+
+    @property
+    def render_size(self) -> tuple[int, int]:
+        """``(width, height)`` the camera is rendered at: the sensor's, else the output's."""
+        return (self.sensor.width, self.sensor.height) if self.sensor is not None else (self.width, self.height)
 
 
 class GripperRenderConfig(_Model):
@@ -294,6 +331,9 @@ class TaskConfig(_Model):
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ValueError(f"cameras: names must be unique, got {names}")
+        for c in self.cameras:
+            if c.mount == "link" and self.robot is None:
+                raise ValueError(f"cameras: {c.name!r} is mounted on link {c.link!r}, which needs a 'robot' section")
         for i, s in enumerate(self.segments):
             for nm in s.attach or []:
                 if nm not in self.objects:

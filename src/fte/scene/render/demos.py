@@ -7,6 +7,12 @@ carried, released; see :mod:`fte.motion.attach`), the gripper opened as the demo
 demo's viewpoint perturbation applied to the scene cameras. With a robot body (an
 :class:`fte.robot.RobotBody`, passed in by the task layer) the arm is rendered in its frame's joint
 configuration, one keyed part per link, and its own gripper replaces the gripper model.
+
+A camera is fixed in the world, rides on the end effector (``wrist``) or is rigid with a robot
+link, posed per frame from the demo's joints by a forward-kinematics function the task layer passes
+in (:attr:`CameraRig.link`). It may render at its sensor's size and be shrunk to its output size by
+area averaging, and give greyscale replicated to three channels, as a Spot camera reaches a policy
+(:mod:`fte.scene.render.imaging`).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from ..cameras import Camera
 from ..gripper import GripperModel
 from ..transform import Sim3, transform_scene
 
-__all__ = ["CameraRig", "DemoRenderer", "camera_perturbations"]
+__all__ = ["CameraRig", "LinkMount", "DemoRenderer", "camera_perturbations"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,16 +46,48 @@ class CameraRig:
         Per camera, the per-demo viewpoint change (scene cameras).
     jitter : tuple of (Bounded or None)
         Per camera, the per-frame noise on top.
+    link : tuple of (LinkMount or None), optional
+        Per camera, the robot link it is rigid with (its ``viewmat`` is then ``camera_from_link``).
+    output_size : tuple of ((width, height) or None), optional
+        Per camera, the stored image size when it differs from the rendered (sensor) one: the
+        rendered image is shrunk by area averaging.
+    gray : tuple of bool, optional
+        Per camera, store the luma in all three channels (a greyscale sensor).
     """
 
     cameras: tuple[Camera, ...]
     wrist: tuple[bool, ...]
     perturb: tuple[Bounded | None, ...]
     jitter: tuple[Bounded | None, ...]
+    link: tuple = ()
+    output_size: tuple = ()
+    gray: tuple = ()
 
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.cameras)
+
+    def link_of(self, i: int) -> "LinkMount | None":
+        return self.link[i] if self.link else None
+
+    def size_of(self, i: int) -> tuple[int, int]:
+        """``(width, height)`` of camera ``i``'s stored images."""
+        o = self.output_size[i] if self.output_size else None
+        c = self.cameras[i]
+        return (int(o[0]), int(o[1])) if o is not None else (c.width, c.height)
+
+    def gray_of(self, i: int) -> bool:
+        return bool(self.gray[i]) if self.gray else False
+
+
+@dataclass(frozen=True, eq=False)
+class LinkMount:
+    """A camera's robot link: its name and ``poses(joints (T, n), gripper (T,)) -> (T, 4, 4)``,
+    the link's world (task-frame) poses; ``static``: the link never moves (the robot's base)."""
+
+    name: str
+    poses: object
+    static: bool = False
 
 
 def camera_perturbations(rig: CameraRig, seed: int, index: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -153,13 +191,20 @@ class DemoRenderer:
         quats = Rotation.from_matrix(poses[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(poses.shape[:-2] + (4,))
         return poses, quats
 
-    def viewmats(self, ee_pose: np.ndarray, perturbation=None, jitter_rng=None) -> list[np.ndarray]:
-        """World-to-camera matrices of every camera for an end-effector pose."""
+    def viewmats(self, ee_pose: np.ndarray, perturbation=None, jitter_rng=None, link_poses=None) -> list[np.ndarray]:
+        """World-to-camera matrices of every camera for an end-effector pose (``link_poses``: per
+        camera, the (4, 4) pose of its link this frame, None for the others)."""
         from ..cameras import perturb_viewmats
 
         out = []
         for i, (cam, wr, jit) in enumerate(zip(self.rig.cameras, self.rig.wrist, self.rig.jitter)):
-            if wr:
+            lk = None if link_poses is None else link_poses[i]
+            if self.rig.link_of(i) is not None:
+                if lk is None:
+                    raise FteError(f"camera {cam.name!r} rides on link {self.rig.link_of(i).name!r}: "
+                                   "rendering it needs the robot's joints at every frame")
+                vm = cam.viewmat @ np.linalg.inv(lk)
+            elif wr:
                 vm = cam.viewmat @ np.linalg.inv(ee_pose)
             else:
                 vm = cam.viewmat
@@ -196,22 +241,40 @@ class DemoRenderer:
         parts.append(Part(("gripper", m.tobytes(), g), grip))
         return parts
 
+    def _moving(self, i: int) -> bool:
+        """Camera ``i`` moves from frame to frame (nothing of the last frame can be reused)."""
+        lk = self.rig.link_of(i)
+        return bool(self.rig.wrist[i] or self.rig.jitter[i] is not None or (lk is not None and not lk.static))
+
+    def _stored(self, i: int, img: np.ndarray) -> np.ndarray:
+        """The sensor image as stored: greyscale replicated, shrunk to the output size."""
+        from .imaging import area_resize, gray_replicated
+
+        if self.rig.gray_of(i):
+            img = gray_replicated(img)
+        w, h = self.rig.size_of(i)
+        return img if img.shape[:2] == (h, w) else area_resize(img, w, h)
+
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None,
-                     joints=None, _links=None) -> list[np.ndarray]:
-        """One frame from every camera: list of (H, W, 3) uint8 (``joints``: the robot's, with a robot)."""
-        vms = self.viewmats(ee_pose, perturbation, jitter_rng)
+                     joints=None, _links=None, link_poses=None) -> list[np.ndarray]:
+        """One frame from every camera: list of (H, W, 3) uint8 at each camera's output size
+        (``joints``: the robot's, with a robot; ``link_poses``: per camera its link's (4, 4) pose
+        this frame, for link-mounted cameras)."""
+        vms = self.viewmats(ee_pose, perturbation, jitter_rng, link_poses)
         if self._inc is not None:
             parts = self.frame_parts(ee_pose, gripper, object_poses, joints, _links)
-            return [self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
-                                     reuse=not (wr or jit is not None)).rgb_uint8
-                    for i, (cam, vm, wr, jit) in enumerate(zip(self.rig.cameras, vms, self.rig.wrist, self.rig.jitter))]
+            return [self._stored(i, self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
+                                                     reuse=not self._moving(i), camera_model=cam.model,
+                                                     distortion=cam.distortion).rgb_uint8)
+                    for i, (cam, vm) in enumerate(zip(self.rig.cameras, vms))]
         sc = self.frame_scene(ee_pose, gripper, object_poses, joints)
         imgs = []
-        for cam, vm in zip(self.rig.cameras, vms):
+        for i, (cam, vm) in enumerate(zip(self.rig.cameras, vms)):
             r = self.render_fn(sc.means, sc.quats_wxyz, sc.scales, sc.opacities, sc.sh, vm, cam.K, cam.width,
                                cam.height, background=self.background, sh_degree=self.sh_degree,
-                               antialiased=self.antialiased)
-            imgs.append(r.rgb_uint8 if hasattr(r, "rgb_uint8") else np.clip(np.asarray(r.rgb) * 255 + 0.5, 0, 255).astype(np.uint8))
+                               antialiased=self.antialiased, camera_model=cam.model, distortion=cam.distortion)
+            im = r.rgb_uint8 if hasattr(r, "rgb_uint8") else np.clip(np.asarray(r.rgb) * 255 + 0.5, 0, 255).astype(np.uint8)
+            imgs.append(self._stored(i, im))
         return imgs
 
     def render_episode(self, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: np.ndarray,
@@ -237,24 +300,32 @@ class DemoRenderer:
 
         Returns
         -------
-        dict camera name -> (T, H, W, 3) uint8
+        dict camera name -> (T, H, W, 3) uint8 (H, W: the camera's output size)
         """
         t_n = len(pos)
-        if self.robot is not None and (joints is None or len(joints) != t_n):
-            raise FteError(f"rendering the robot needs its joints at every frame ({t_n}), got "
+        mounted = [i for i in range(len(self.rig.cameras)) if self.rig.link_of(i) is not None]
+        if (self.robot is not None or mounted) and (joints is None or len(joints) != t_n):
+            what = "the robot" if self.robot is not None else f"camera {self.rig.cameras[mounted[0]].name!r} on a link"
+            raise FteError(f"rendering {what} needs the robot's joints at every frame ({t_n}), got "
                            f"{None if joints is None else np.shape(joints)}")
         ee = np.tile(np.eye(4), (t_n, 1, 1))
         ee[:, :3, :3] = Rotation.from_quat(quat_xyzw).as_matrix()
         ee[:, :3, 3] = pos
-        out = {c.name: np.empty((t_n, c.height, c.width, 3), np.uint8) for c in self.rig.cameras}
+        out = {c.name: np.empty((t_n,) + self.rig.size_of(i)[::-1] + (3,), np.uint8)
+               for i, c in enumerate(self.rig.cameras)}
         rng = None if jitter_seed is None else np.random.default_rng(jitter_seed)
         links = None
         if self.robot is not None and self._inc is not None:
             links = self._episode_links(np.asarray(joints, dtype=np.float64), np.asarray(gripper, dtype=np.float64))
+        cam_links = [None] * len(self.rig.cameras)
+        for i in mounted:  # every frame's link pose in one batched forward kinematics
+            cam_links[i] = np.asarray(self.rig.link_of(i).poses(np.asarray(joints, dtype=np.float64),
+                                                                 np.asarray(gripper, dtype=np.float64)))
         for k in range(t_n):
             imgs = self.render_frame(ee[k], float(gripper[k]), {nm: p[k] for nm, p in object_poses.items()},
                                      perturbation, rng, None if joints is None else joints[k],
-                                     None if links is None else (links[0][k], links[1][k]))
+                                     None if links is None else (links[0][k], links[1][k]),
+                                     [None if cl is None else cl[k] for cl in cam_links])
             for c, im in zip(self.rig.cameras, imgs):
                 out[c.name][k] = im
             if progress is not None:

@@ -8,6 +8,14 @@ near_plane, far_plane, radius_clip, eps2d, sh_degree, packed, tile_size, backgro
 render_mode, rasterize_mode, camera_model, ...) -> (render_colors [C,H,W,X], render_alphas
 [C,H,W,1], meta)``), testable without CUDA.
 
+Fisheye cameras (``camera_model="fisheye"``): without distortion, gsplat's classic EWA fisheye
+projection (equidistant, ``r = f theta``; the CPU renderer's with k1..k4 = 0). With k1..k4, gsplat
+takes them only through its unscented-transform path, ``rasterization(..., camera_model="fisheye",
+radial_coeffs=[C, 4], with_ut=True, with_eval3d=True)`` (gsplat >= 1.5: "Distortion ... require
+``with_ut=True``"), which places and shapes each Gaussian by sigma points through the same
+Kannala-Brandt model instead of one Jacobian: centres land at the same pixels, footprints differ
+slightly (``benchmarks/gpu_fisheye_check.py`` measures both).
+
 Differences from the CPU renderer that remain (gsplat's kernel constants): gsplat clamps the
 per-Gaussian alpha at 0.999 (INRIA and ours: 0.99) and stops a pixel at ``T <= 1e-4`` (ours
 ``T < 1e-4``). Pixel centres (+0.5), eps2d = 0.3, the Jacobian clamp, SH ``+0.5`` and clamp at 0, and
@@ -29,6 +37,7 @@ from .cpu import (
     TILE_SIZE,
     RenderResult,
     _check_args,
+    camera_model_args,
     scene_antialiased,
 )
 
@@ -71,6 +80,8 @@ def to_gsplat_args(
     far: float = FAR_PLANE,
     sh_degree: int | None = None,
     antialiased: bool = False,
+    camera_model: str = "pinhole",
+    distortion: Sequence[float] | np.ndarray | None = None,
     torch_module: Any = None,
     device: str = "cuda",
 ) -> dict[str, Any]:
@@ -87,11 +98,13 @@ def to_gsplat_args(
     ``height``, ``near_plane``, ``far_plane``, ``radius_clip=0.0``, ``eps2d=0.3``, ``sh_degree``,
     ``packed=False``, ``tile_size=16``, ``backgrounds [1,3]``, ``render_mode="RGB+ED"``,
     ``rasterize_mode`` (``"antialiased"`` if ``antialiased`` else ``"classic"``),
-    ``camera_model="pinhole"``.
+    ``camera_model`` (``"pinhole"`` or ``"fisheye"``); a fisheye with non-zero k1..k4 adds
+    ``radial_coeffs [1,4]``, ``with_ut=True`` and ``with_eval3d=True``.
     """
     (means, quats, scales, opacities, sh, deg, viewmat, K, width, height, bg) = _check_args(
         means, quats_wxyz, scales, opacities, sh, viewmat, K, width, height, background, near, far,
         sh_degree)
+    fisheye, dist = camera_model_args(camera_model, distortion)
     arrays = {
         "means": means,
         "quats": quats,
@@ -102,6 +115,9 @@ def to_gsplat_args(
         "Ks": K.astype(np.float32)[None],
         "backgrounds": bg.astype(np.float32)[None],
     }
+    distorted = fisheye and bool(np.any(dist != 0))
+    if distorted:
+        arrays["radial_coeffs"] = dist.astype(np.float32)[None]
     if torch_module is not None:
         arrays = {k: torch_module.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in arrays.items()}
     return {
@@ -117,7 +133,8 @@ def to_gsplat_args(
         "tile_size": TILE_SIZE,
         "render_mode": "RGB+ED",
         "rasterize_mode": "antialiased" if antialiased else "classic",
-        "camera_model": "pinhole",
+        "camera_model": "fisheye" if fisheye else "pinhole",
+        **({"with_ut": True, "with_eval3d": True} if distorted else {}),
     }
 
 
@@ -137,6 +154,8 @@ def render(
     far: float = FAR_PLANE,
     sh_degree: int | None = None,
     antialiased: bool = False,
+    camera_model: str = "pinhole",
+    distortion: Sequence[float] | np.ndarray | None = None,
     device: str = "cuda",
 ) -> RenderResult:
     """Render with ``gsplat.rasterization()`` on a CUDA device; same arguments and result as
@@ -153,7 +172,7 @@ def render(
 
     kw = to_gsplat_args(means, quats_wxyz, scales, opacities, sh, viewmat, K, width, height,
                         background=background, near=near, far=far, sh_degree=sh_degree, antialiased=antialiased,
-                        torch_module=torch, device=device)
+                        camera_model=camera_model, distortion=distortion, torch_module=torch, device=device)
     with torch.no_grad():
         colors, alphas, _meta = rasterization(**kw)
     out = colors[0].float().cpu().numpy()
@@ -168,5 +187,7 @@ def render_scene(scene: "GaussianScene", camera: "Camera", **kw) -> RenderResult
     """:func:`render` of a :class:`GaussianScene` into a :class:`Camera` (kwargs as :func:`render`;
     ``antialiased`` defaults to the scene's flag)."""
     kw.setdefault("antialiased", scene_antialiased(scene))
+    kw.setdefault("camera_model", getattr(camera, "model", "pinhole"))
+    kw.setdefault("distortion", getattr(camera, "distortion", None))
     return render(scene.means, scene.quats_wxyz, scene.scales, scene.opacities, scene.sh,
                   camera.viewmat, camera.K, camera.width, camera.height, **kw)
