@@ -52,5 +52,6 @@ def test_push_pick_place_renders_and_exports_8(tmp_path):
     im = z["data/rgb_images_0"]
     assert im.shape[1:] == (240, 320, 3) and np.asarray(im[im.shape[0] // 2]).std() > 10
     assert z["meta/episode_ends"].shape == (8,) and z["data/rgb_images_1"].shape[1:] == (240, 320, 3)
+    assert z["data/rgb_images_2"].shape[1:] == (240, 320, 3)  # the body fisheye, at the same size
     assert json.loads((out / "lerobot" / "meta" / "info.json").read_text())["total_episodes"] == 8
-    assert (out / "plots" / "contact_front.png").is_file() and (out / "plots" / "contact_wrist.png").is_file()
+    assert (out / "plots" / "contact_front.png").is_file() and (out / "plots" / "contact_hand.png").is_file()

@@ -165,3 +165,52 @@ def test_validation():
     assert not cam.K.flags.writeable and not cam.viewmat.flags.writeable
     half = cam.scaled(0.5)
     assert half.image_size == (12, 16) and np.allclose(half.fov, cam.fov)
+
+
+def test_link_cameras_follow_forward_kinematics():
+    """The examples' hand camera rides on ``arm_link_wr1`` and the fisheye on ``body``: their
+    centres and axes are pinocchio's frame placement of the link (an independent FK) composed with
+    the mount, per frame; the body camera does not move."""
+    import pinocchio as pin
+
+    from fte.config import config_from_dict
+    from fte.examples import get_example
+    from fte.examples._cameras import FRONTLEFT_FISHEYE_POSE, HAND_CAMERA_POSE
+    from fte.scene.render.demos import DemoRenderer
+    from fte.task.render import camera_rig
+    from fte.task.robot import task_robot
+
+    cfg = config_from_dict(get_example("push-pick-place").config())
+    robot = task_robot(cfg)
+    rig = camera_rig(cfg, robot)
+    names = rig.names
+    assert names == ("hand", "front", "frontleft_fisheye") and cfg.camera_keys == ("images_0", "images_1", "images_2")
+    hand, fish = names.index("hand"), names.index("frontleft_fisheye")
+    assert rig.link_of(hand).name == "arm_link_wr1" and not rig.link_of(hand).static
+    assert rig.link_of(fish).static and rig.cameras[fish].model == "fisheye" and rig.gray_of(fish)
+    assert rig.size_of(hand) == (320, 240) and rig.cameras[hand].width == 640
+    rng = np.random.default_rng(0)
+    q = rng.uniform(robot.lower, robot.upper, (5, robot.n))
+    g = rng.uniform(0, 1, 5)
+    wr1 = rig.link_of(hand).poses(q, g)
+    body = rig.link_of(fish).poses(q, g)
+    model = pin.buildModelFromUrdf(str(robot.urdf))
+    data = model.createData()
+    fid = model.getFrameId("arm_link_wr1")
+    for k in range(5):
+        qf = pin.neutral(model)
+        for nm, v in zip(robot.arm_joints, q[k]):
+            qf[model.joints[model.getJointId(nm)].idx_q] = v
+        pin.forwardKinematics(model, data, qf)
+        pin.updateFramePlacements(model, data)
+        ref = robot.task_from_base @ data.oMf[fid].homogeneous
+        np.testing.assert_allclose(wr1[k], ref, atol=1e-9)
+        ref_cam = ref @ HAND_CAMERA_POSE
+        links = [wr1[k] if i == hand else body[k] if i == fish else None for i in range(3)]
+        # the renderer's world-to-camera matrices from those link poses (viewmats reads only the rig)
+        vms = DemoRenderer.viewmats(type("Rig", (), {"rig": rig})(), np.eye(4), None, None, links)
+        np.testing.assert_allclose(np.linalg.inv(vms[hand]), ref_cam, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.inv(vms[fish]), robot.task_from_base @ FRONTLEFT_FISHEYE_POSE, atol=1e-9)
+    # the hand camera looks out of the gripper, along the hand frame's x (Spot's hand = wr1 + 0.19557 x)
+    axis = (wr1[0][:3, :3].T @ (wr1[0] @ HAND_CAMERA_POSE)[:3, 2])
+    assert axis[0] > 0.98

@@ -1,4 +1,4 @@
-"""What the built-in examples' images show: the table opaque, the wrist camera like the Spot's."""
+"""What the built-in examples' images show: the table opaque in the scene camera."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def test_the_table_is_opaque(name):
     cfg = _cfg(name)
     bg = build_example_scene(cfg, plant=False).background
     table = bg.subset(bg.labels == bg.label_names.index("table"))
-    front = camera_rig(cfg).cameras[0]
+    front = next(c for c in camera_rig(cfg).cameras if c.name == "front")
     top = Camera.look_at(np.asarray(cfg.objects["table"].pose.pos) + [0.0, -0.1, 0.9],
                          np.asarray(cfg.objects["table"].pose.pos), width=320, height=240, fov_y=np.deg2rad(50))
     for cam in (front, top):

@@ -110,6 +110,10 @@ def rendered_run(tmp_path_factory):
     cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
     for cam in cfg["cameras"]:
         cam["width"], cam["height"] = 64, 48
+        if "sensor" in cam:  # the Spot cameras: a 128x96 sensor (2x area resize), intrinsics scaled
+            f = 128 / cam["sensor"]["width"]
+            cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
+            cam["sensor"] = {"width": 128, "height": 96}
     cfg["render"]["rate_hz"] = 5.0
     (root / "task" / "task.yaml").write_text(yaml.safe_dump(cfg))
     out = root / "out"
@@ -126,7 +130,7 @@ def test_render_writes_images_and_datasets(rendered_run):
         # images are stored once: in the datasets, not in demos.h5 (output.h5_images defaults to false)
         assert not [k for k in g["obs"] if k.startswith("images")]
         assert f["data"].attrs["fte_h5_images"] == False  # noqa: E712 (numpy bool)
-        assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_0", "images_1"]
+        assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_0", "images_1", "images_2"]
         assert f["data"].attrs["fte_rot6d"] == "columns" and f["data"].attrs["fte_action"] == "delta"
         # the example's robot (the Spot Arm): its joints, arm then gripper, as in the paper's files
         assert f["data"].attrs["fte_joint_states"] == "obs/arm_q" and g["obs/arm_q"].shape == (t_n, 7)
@@ -143,8 +147,14 @@ def test_render_writes_images_and_datasets(rendered_run):
     ends = z["meta/episode_ends"][:]
     # one key per camera: the first camera is images_0 here as in demos.h5
     assert len(ends) == 2 and z["data/rgb_images_0"].shape == (ends[-1], 48, 64, 3)
-    assert z["data/rgb_images_1"].attrs["camera"] == "wrist"
+    # the paper's rig: images_0 the hand camera, images_2 the greyscale body fisheye (3 equal channels)
+    assert [z[f"data/rgb_images_{i}"].attrs["camera"] for i in range(3)] == ["hand", "front", "frontleft_fisheye"]
+    assert all(z[f"data/rgb_images_{i}"].shape == (ends[-1], 48, 64, 3) for i in range(3))
     assert z["data/rgb_images_0"][t_n // 2].std() > 5  # a scene, not a blank frame
+    fish = z["data/rgb_images_2"][:]
+    assert fish.std() > 5 and (fish[..., 0] == fish[..., 1]).all() and (fish[..., 0] == fish[..., 2]).all()
+    hand = z["data/rgb_images_0"][:]
+    assert (hand[..., 0] != hand[..., 2]).mean() > 0.5  # a colour camera
     js = z["data/lowdim_joint_states"]
     assert js.shape == (ends[-1], 7) and js.dtype == np.float32
     np.testing.assert_array_equal(js[ends[0]:ends[1]], arm_q)  # demo_1 is the second episode
@@ -164,10 +174,10 @@ def test_render_writes_images_and_datasets(rendered_run):
     tab = pq.read_table(out / "lerobot" / "data" / "chunk-000" / "file-000.parquet")
     rows = np.stack(tab.column("observation.environment_state").to_numpy(zero_copy_only=False))
     np.testing.assert_array_equal(rows[ends[0]:ends[1], j:j + 7], board.astype(np.float32))
-    assert (out / "lerobot" / "videos" / "observation.images.wrist" / "chunk-000" / "file-000.mp4").is_file()
+    assert (out / "lerobot" / "videos" / "observation.images.hand" / "chunk-000" / "file-000.mp4").is_file()
     assert (out / "plots" / "contact_front.png").stat().st_size > 1000
     m = json.loads((out / "metrics.json").read_text())
-    assert m["outputs"]["cameras"] == ["front", "wrist"] and m["outputs"]["rate_hz"] == 5.0
+    assert m["outputs"]["cameras"] == ["hand", "front", "frontleft_fisheye"] and m["outputs"]["rate_hz"] == 5.0
 
 
 def test_interrupted_render_leaves_nothing_finished(tmp_path, monkeypatch):
@@ -203,8 +213,13 @@ def rendered_custom(tmp_path_factory):
     root = tmp_path_factory.mktemp("render_custom")
     assert main(["example", "write", "write-a", str(root / "task")]) == 0
     cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
+    cfg["cameras"] = cfg["cameras"][:2]  # the hand camera (images_0) and the scene camera
     for cam in cfg["cameras"]:
         cam["width"], cam["height"] = 32, 24
+        if "sensor" in cam:  # a 64x48 sensor, intrinsics scaled
+            f = 64 / cam["sensor"]["width"]
+            cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
+            cam["sensor"] = {"width": 64, "height": 48}
     cfg["cameras"][1]["key"] = "images_2"
     cfg["render"]["rate_hz"] = 2.0
     cfg["output"] = {"formats": ["dp-zarr", "lerobot"], "rot6d": "rows", "action": "absolute", "h5_images": True,

@@ -38,7 +38,7 @@ def link_mount(robot, link: str, where: str) -> LinkMount:
         names = sorted({f.name for f in model.frames if str(f.type).endswith("BODY")})
         raise FteError(f"{where}: the robot {robot.urdf.name} has no link {link!r}; links: {names}")
     fr = model.frames[fid]
-    joint = int(getattr(fr, "parentJoint", getattr(fr, "parent", 0)))
+    joint = int(fr.parentJoint if hasattr(fr, "parentJoint") else fr.parent)  # pinocchio 3 / 2
     placement = np.asarray(fr.placement.homogeneous, dtype=np.float64)
 
     def poses(joints: np.ndarray, gripper: np.ndarray) -> np.ndarray:
