@@ -1,7 +1,7 @@
 """CPU-seconds per rendered demo: full render of every frame vs the incremental renderer.
 
-Renders demo 0 of a built-in example (the frames ``fte synth`` renders: scene camera and wrist
-camera at the dataset rate) with ``DemoRenderer(..., incremental=False)`` (every frame is
+Renders demo 0 of a built-in example (the frames ``fte synth`` renders: every camera of its rig at
+the dataset rate, the link-mounted ones posed by the IK of the demo) with ``DemoRenderer(..., incremental=False)`` (every frame is
 ``render(concat(scene + moved parts))``, as before) and with the default incremental path
 (fte.scene.render.incremental), in the same process, alternating, and prints the median
 ``time.process_time()`` (CPU-seconds of all threads) per demo, the ratio, the per-camera split of
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
         from fte.task.robot import task_robot
 
         robot = task_robot(cfg)
-        kw = {**kw, "joints": solve_ik(robot, pr, qr).q[0]}
+        kw = {**kw, "joints": kw.get("joints", solve_ik(robot, pr, qr).q[0])}
     full = demo_renderer(cfg, scene, "cpu", incremental=False, robot=robot)
     print(f"{args.example}: {len(pr)} frames x {len(cfg.cameras)} cameras "
           f"({', '.join(c.name for c in cfg.cameras)}), {full.static.n:,d} static Gaussians, "

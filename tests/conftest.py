@@ -28,3 +28,19 @@ def smooth_demo(n: int = 600, rate: float = 100.0, marks=(200, 400), gripper_swi
 @pytest.fixture
 def demo():
     return smooth_demo()
+
+
+def small_cameras(cfg: dict, width: int, height: int, *, on_links: bool = True) -> None:
+    """Shrink a task dict's cameras to ``width x height`` for a fast test, in place. A camera with a
+    sensor keeps rendering at twice the output size (its intrinsics scaled), so the area resize is
+    still exercised; ``on_links=False`` drops the cameras mounted on robot links (a task without a
+    robot, or without joints)."""
+    if not on_links:
+        cfg["cameras"] = [c for c in cfg["cameras"] if c.get("mount") != "link"]
+    for cam in cfg["cameras"]:
+        cam["width"], cam["height"] = width, height
+        if cam.get("sensor"):
+            f = 2 * width / cam["sensor"]["width"]
+            if cam.get("intrinsics") is not None:
+                cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
+            cam["sensor"] = {"width": 2 * width, "height": 2 * height}

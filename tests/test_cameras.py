@@ -184,7 +184,7 @@ def test_link_cameras_follow_forward_kinematics():
     robot = task_robot(cfg)
     rig = camera_rig(cfg, robot)
     names = rig.names
-    assert names == ("hand", "front", "frontleft_fisheye") and cfg.camera_keys == ("images_0", "images_1", "images_2")
+    assert names == ("front", "hand", "frontleft_fisheye") and cfg.camera_keys == ("images_1", "images_0", "images_2")
     hand, fish = names.index("hand"), names.index("frontleft_fisheye")
     assert rig.link_of(hand).name == "arm_link_wr1" and not rig.link_of(hand).static
     assert rig.link_of(fish).static and rig.cameras[fish].model == "fisheye" and rig.gray_of(fish)
@@ -206,7 +206,7 @@ def test_link_cameras_follow_forward_kinematics():
         ref = robot.task_from_base @ data.oMf[fid].homogeneous
         np.testing.assert_allclose(wr1[k], ref, atol=1e-9)
         ref_cam = ref @ HAND_CAMERA_POSE
-        links = [wr1[k] if i == hand else body[k] if i == fish else None for i in range(3)]
+        links = [wr1[k] if i == hand else body[k] if i == fish else None for i in range(len(names))]
         # the renderer's world-to-camera matrices from those link poses (viewmats reads only the rig)
         vms = DemoRenderer.viewmats(type("Rig", (), {"rig": rig})(), np.eye(4), None, None, links)
         np.testing.assert_allclose(np.linalg.inv(vms[hand]), ref_cam, atol=1e-9)

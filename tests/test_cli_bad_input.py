@@ -334,7 +334,7 @@ CASES = {
     "align --robot --q nan": c_align_q_nan,
     "camera key '.'": _camera_key("."),
     "camera key = state key eef_pos": _camera_key("eef_pos"),
-    "camera key = another camera's default": _camera_key("images_0", index=1, named="dataset keys must be unique"),
+    "camera key = another camera's key": _camera_key("images_0", index=2, named="dataset keys must be unique"),
     "corrupted bytes in the expert h5": c_corrupt_h5,
     "timestamps 1e-9 s apart": c_timestamps_ns,
     "workers 2**70": c_workers_huge,

@@ -10,6 +10,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
+from conftest import small_cameras
 from fte.cli import main
 from fte.gaussians import GaussianScene
 from fte.scene.render.cpu import render
@@ -108,12 +109,7 @@ def rendered_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("render")
     assert main(["example", "write", "write-a", str(root / "task")]) == 0
     cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
-    for cam in cfg["cameras"]:
-        cam["width"], cam["height"] = 64, 48
-        if "sensor" in cam:  # the Spot cameras: a 128x96 sensor (2x area resize), intrinsics scaled
-            f = 128 / cam["sensor"]["width"]
-            cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
-            cam["sensor"] = {"width": 128, "height": 96}
+    small_cameras(cfg, 64, 48)  # the Spot cameras at a 128x96 sensor
     cfg["render"]["rate_hz"] = 5.0
     (root / "task" / "task.yaml").write_text(yaml.safe_dump(cfg))
     out = root / "out"
@@ -130,7 +126,7 @@ def test_render_writes_images_and_datasets(rendered_run):
         # images are stored once: in the datasets, not in demos.h5 (output.h5_images defaults to false)
         assert not [k for k in g["obs"] if k.startswith("images")]
         assert f["data"].attrs["fte_h5_images"] == False  # noqa: E712 (numpy bool)
-        assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_0", "images_1", "images_2"]
+        assert json.loads(f["data"].attrs["fte_camera_keys"]) == ["images_1", "images_0", "images_2"]
         assert f["data"].attrs["fte_rot6d"] == "columns" and f["data"].attrs["fte_action"] == "delta"
         # the example's robot (the Spot Arm): its joints, arm then gripper, as in the paper's files
         assert f["data"].attrs["fte_joint_states"] == "obs/arm_q" and g["obs/arm_q"].shape == (t_n, 7)
@@ -177,7 +173,7 @@ def test_render_writes_images_and_datasets(rendered_run):
     assert (out / "lerobot" / "videos" / "observation.images.hand" / "chunk-000" / "file-000.mp4").is_file()
     assert (out / "plots" / "contact_front.png").stat().st_size > 1000
     m = json.loads((out / "metrics.json").read_text())
-    assert m["outputs"]["cameras"] == ["hand", "front", "frontleft_fisheye"] and m["outputs"]["rate_hz"] == 5.0
+    assert m["outputs"]["cameras"] == ["front", "hand", "frontleft_fisheye"] and m["outputs"]["rate_hz"] == 5.0
 
 
 def test_interrupted_render_leaves_nothing_finished(tmp_path, monkeypatch):
@@ -185,8 +181,7 @@ def test_interrupted_render_leaves_nothing_finished(tmp_path, monkeypatch):
 
     assert main(["example", "write", "write-a", str(tmp_path / "task")]) == 0
     cfg = yaml.safe_load((tmp_path / "task" / "task.yaml").read_text())
-    for cam in cfg["cameras"]:
-        cam["width"], cam["height"] = 32, 24
+    small_cameras(cfg, 32, 24)
     cfg["render"]["rate_hz"] = 2.0
     (tmp_path / "task" / "task.yaml").write_text(yaml.safe_dump(cfg))
     calls = {"n": 0}
@@ -213,14 +208,9 @@ def rendered_custom(tmp_path_factory):
     root = tmp_path_factory.mktemp("render_custom")
     assert main(["example", "write", "write-a", str(root / "task")]) == 0
     cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
-    cfg["cameras"] = cfg["cameras"][:2]  # the hand camera (images_0) and the scene camera
-    for cam in cfg["cameras"]:
-        cam["width"], cam["height"] = 32, 24
-        if "sensor" in cam:  # a 64x48 sensor, intrinsics scaled
-            f = 64 / cam["sensor"]["width"]
-            cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
-            cam["sensor"] = {"width": 64, "height": 48}
-    cfg["cameras"][1]["key"] = "images_2"
+    cfg["cameras"] = cfg["cameras"][:2]  # the scene camera and the hand camera
+    small_cameras(cfg, 32, 24)
+    cfg["cameras"][0]["key"], cfg["cameras"][1]["key"] = "images_0", "images_2"
     cfg["render"]["rate_hz"] = 2.0
     cfg["output"] = {"formats": ["dp-zarr", "lerobot"], "rot6d": "rows", "action": "absolute", "h5_images": True,
                      "image_codec": "jpegxl", "image_quality": 95}

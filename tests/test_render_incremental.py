@@ -271,6 +271,11 @@ def _episode(example: str, index: int = 0):
 
     kw = dict(perturbation=camera_perturbations(camera_rig(cfg), res.perturbations.seed, idx),
               jitter_seed=[res.perturbations.seed, idx, 0x1D])
+    if any(c.mount == "link" for c in cfg.cameras):  # cameras on the robot's links: posed by its joints
+        from fte.robot.ik import solve_ik
+        from fte.task.robot import task_robot
+
+        kw["joints"] = solve_ik(task_robot(cfg), pr, qr).q[0]
     return cfg, scene, (pr, qr, gr, {nm: v[near] for nm, v in traj.items()}), kw
 
 
@@ -280,9 +285,11 @@ def _compare_demo(example, frames=None):
     cfg, scene, (pr, qr, gr, traj), kw = _episode(example)
     if frames is not None:
         pr, qr, gr, traj = pr[frames], qr[frames], gr[frames], {k: v[frames] for k, v in traj.items()}
+        if "joints" in kw:
+            kw["joints"] = kw["joints"][frames]
     a = demo_renderer(cfg, scene, "cpu").render_episode(pr, qr, gr, traj, **kw)
     b = demo_renderer(cfg, scene, "cpu", incremental=False).render_episode(pr, qr, gr, traj, **kw)
-    assert set(a) == set(b) and len(a) == len(cfg.cameras) == 2
+    assert set(a) == set(b) and len(a) == len(cfg.cameras) == 3
     for c in a:
         d = np.abs(a[c].astype(np.int16) - b[c].astype(np.int16))
         assert d.max() <= 1, (example, c, int(d.max()))
@@ -291,7 +298,7 @@ def _compare_demo(example, frames=None):
 
 
 def test_incremental_demo_frames_equal_full_render():
-    """A few frames of a push-pick-place demo, both cameras (box at rest, pushed, carried)."""
+    """A few frames of a push-pick-place demo, every camera (box at rest, pushed, carried)."""
     a, b = _compare_demo("push-pick-place", frames=np.r_[0:3, 45:48, 90:92])
     for c in a:
         assert np.array_equal(a[c], b[c])
@@ -312,6 +319,7 @@ def test_robot_demo_frames_equal_full_render():
     from fte.task.robot import task_robot
 
     cfg, scene, (pr, qr, gr, traj), kw = _episode("push-pick-place")
+    kw.pop("joints", None)
     robot = task_robot(cfg)
     fr = slice(40, 48)
     pr, qr, gr, traj = pr[fr], qr[fr], gr[fr], {k: v[fr] for k, v in traj.items()}

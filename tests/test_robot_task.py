@@ -13,6 +13,7 @@ from _metric_reference import dtw_mean_cost, resample_pos
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
+from conftest import small_cameras
 from fte.cli import main
 from fte.config import load_config
 from fte.errors import FteError
@@ -322,8 +323,7 @@ def test_renderer_draws_the_arm_from_the_joints_incrementally_as_in_full(tmp_pat
 
     p = _task(tmp_path)
     cfg = yaml.safe_load(p.read_text())
-    for cam in cfg["cameras"]:
-        cam["width"], cam["height"] = 64, 48
+    small_cameras(cfg, 64, 48)
     p.write_text(yaml.safe_dump(cfg))
     cfg = load_config(p)
     demo, _ = prepare(cfg)
@@ -335,7 +335,7 @@ def test_renderer_draws_the_arm_from_the_joints_incrementally_as_in_full(tmp_pat
     inc = demo_renderer(cfg, scene, "cpu", robot=robot).render_episode(pos, quat, grip, {}, joints=q)
     full = demo_renderer(cfg, scene, "cpu", robot=robot, incremental=False).render_episode(pos, quat, grip, {},
                                                                                           joints=q)
-    bare = demo_renderer(cfg, scene, "cpu").render_episode(pos, quat, grip, {})
+    bare = demo_renderer(cfg, scene, "cpu").render_episode(pos, quat, grip, {}, joints=q)  # link cameras need q
     for c in inc:
         np.testing.assert_array_equal(inc[c], full[c])
     front = cfg.cameras[0].name

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
+from conftest import small_cameras
 from fte.cli import main
 
 
@@ -18,8 +19,7 @@ def rendered_small(tmp_path_factory):
     root = tmp_path_factory.mktemp("stored")
     assert main(["example", "write", "write-a", str(root / "task")]) == 0
     cfg = yaml.safe_load((root / "task" / "task.yaml").read_text())
-    for cam in cfg["cameras"]:
-        cam["width"], cam["height"] = 32, 24
+    small_cameras(cfg, 32, 24, on_links=False)  # the cameras on the robot's links need the robot
     cfg["render"]["rate_hz"] = 5.0
     cfg.pop("robot", None)  # the procedural gripper: fast; the robot stage does not change what is compared
     (root / "task" / "task.yaml").write_text(yaml.safe_dump(cfg))

@@ -14,6 +14,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
+from conftest import small_cameras
 from fte.cli import main
 from fte.errors import FteError
 from fte.metrics.task import SuccessPredicate, physical_validity, predicate_results
@@ -268,8 +269,7 @@ def test_the_images_show_the_stored_object_poses(tmp_path):
     from fte.task.render import demo_renderer
 
     def edit(cfg):
-        for cam in cfg["cameras"]:
-            cam["width"], cam["height"] = 128, 96
+        small_cameras(cfg, 128, 96)
         cfg["output"]["formats"] = []  # images then stay in demos.h5
 
     task = _write(tmp_path, "push-pick-place", edit)

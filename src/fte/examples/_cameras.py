@@ -66,14 +66,15 @@ def _pose(m: np.ndarray) -> dict:
 
 
 def cameras(eye, target, *, perturb_m: float = 0.02, perturb_deg: float = 2.0) -> list[dict]:
-    """The examples' ``cameras`` section: ``hand`` (images_0), ``front`` (images_1, looking from
-    ``eye`` at ``target``, varied per demo by ``perturb_m`` / ``perturb_deg``) and
+    """The examples' ``cameras`` section: ``front`` (images_1, looking from ``eye`` at ``target``,
+    varied per demo by ``perturb_m`` / ``perturb_deg``), ``hand`` (images_0) and
     ``frontleft_fisheye`` (images_2); every one stored at 320x240."""
+    # the scene camera first (the camera tests and figures call "camera 0"), each key explicit
     return [
-        {"name": "hand", "key": "images_0", "mount": "link", "link": "arm_link_wr1", "pose": _pose(HAND_CAMERA_POSE),
-         "sensor": dict(_SENSOR), "intrinsics": list(HAND_CAMERA_INTRINSICS), "width": 320, "height": 240},
         {"name": "front", "key": "images_1", "look_at": {"eye": list(eye), "target": list(target)},
          "perturb": {"trans_sigma_m": perturb_m, "rot_sigma_deg": perturb_deg}},
+        {"name": "hand", "key": "images_0", "mount": "link", "link": "arm_link_wr1", "pose": _pose(HAND_CAMERA_POSE),
+         "sensor": dict(_SENSOR), "intrinsics": list(HAND_CAMERA_INTRINSICS), "width": 320, "height": 240},
         {"name": "frontleft_fisheye", "key": "images_2", "mount": "link", "link": "body",
          "pose": _pose(FRONTLEFT_FISHEYE_POSE), "model": "fisheye", "distortion": list(FRONTLEFT_FISHEYE_DISTORTION),
          "sensor": dict(_SENSOR), "intrinsics": list(FRONTLEFT_FISHEYE_INTRINSICS), "color": "gray",

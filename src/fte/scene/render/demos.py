@@ -193,7 +193,8 @@ class DemoRenderer:
 
     def viewmats(self, ee_pose: np.ndarray, perturbation=None, jitter_rng=None, link_poses=None) -> list[np.ndarray]:
         """World-to-camera matrices of every camera for an end-effector pose (``link_poses``: per
-        camera, the (4, 4) pose of its link this frame, None for the others)."""
+        camera, the (4, 4) pose of its link this frame, None for the others; a link camera without
+        its link's pose gets None)."""
         from ..cameras import perturb_viewmats
 
         out = []
@@ -201,8 +202,8 @@ class DemoRenderer:
             lk = None if link_poses is None else link_poses[i]
             if self.rig.link_of(i) is not None:
                 if lk is None:
-                    raise FteError(f"camera {cam.name!r} rides on link {self.rig.link_of(i).name!r}: "
-                                   "rendering it needs the robot's joints at every frame")
+                    out.append(None)
+                    continue
                 vm = cam.viewmat @ np.linalg.inv(lk)
             elif wr:
                 vm = cam.viewmat @ np.linalg.inv(ee_pose)
@@ -261,6 +262,10 @@ class DemoRenderer:
         (``joints``: the robot's, with a robot; ``link_poses``: per camera its link's (4, 4) pose
         this frame, for link-mounted cameras)."""
         vms = self.viewmats(ee_pose, perturbation, jitter_rng, link_poses)
+        for cam, vm in zip(self.rig.cameras, vms):
+            if vm is None:
+                raise FteError(f"camera {cam.name!r} rides on link {self.rig.link_of(self.rig.names.index(cam.name)).name!r}:"
+                               " rendering it needs its link's pose (the robot's joints) at every frame")
         if self._inc is not None:
             parts = self.frame_parts(ee_pose, gripper, object_poses, joints, _links)
             return [self._stored(i, self._inc.render(i, vm, cam.K, cam.width, cam.height, parts,
@@ -305,9 +310,9 @@ class DemoRenderer:
         t_n = len(pos)
         mounted = [i for i in range(len(self.rig.cameras)) if self.rig.link_of(i) is not None]
         if (self.robot is not None or mounted) and (joints is None or len(joints) != t_n):
-            what = "the robot" if self.robot is not None else f"camera {self.rig.cameras[mounted[0]].name!r} on a link"
-            raise FteError(f"rendering {what} needs the robot's joints at every frame ({t_n}), got "
-                           f"{None if joints is None else np.shape(joints)}")
+            what = ("the robot needs its joints" if self.robot is not None else
+                    f"camera {self.rig.cameras[mounted[0]].name!r} on a link needs the robot's joints")
+            raise FteError(f"rendering {what} at every frame ({t_n}), got {None if joints is None else np.shape(joints)}")
         ee = np.tile(np.eye(4), (t_n, 1, 1))
         ee[:, :3, :3] = Rotation.from_quat(quat_xyzw).as_matrix()
         ee[:, :3, 3] = pos
