@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from fte.cli import main
 from fte.errors import FteError
+from fte.io.teleop_h5 import read_object_poses, read_teleop_h5
 from fte.metrics.task import SuccessPredicate, physical_validity, predicate_results
 from fte.motion.attach import ObjectMotion, object_motion
 from fte.scene.shapes import ObjectShape, obb_overlap
@@ -169,10 +170,12 @@ def test_the_box_is_pushed_grasped_carried_and_placed_in_every_demo(ppp_run):
         assert len(keys) == 6
         for k in keys:
             g = f["data"][k]
-            box = g["obs/objects/box"][()]
-            bowl = g["obs/objects/bowl"][()]
-            p = g["obs/eef_pos"][()]
-            grip = g["obs/gripper"][:, 0]
+            # In fte's frames (task frame, the tool point, 1 = closed): the file is in the Spot's
+            # (body, hand, open fraction) and records how (tests/test_spot_conventions.py).
+            objs = read_object_poses(ppp_run / "demos.h5", k)
+            box, bowl = objs["box"], objs["bowl"]
+            d_ = read_teleop_h5(ppp_run / "demos.h5", k)
+            p, grip = d_.pos, d_.gripper
             assert box.shape == (len(p), 7)
             assert g.attrs["fte_task_success"] and g.attrs["fte_valid"]
             assert box[:, 2].min() >= 0.025 - 1e-3  # never below the table top (z = 0)
@@ -284,9 +287,12 @@ def test_the_images_show_the_stored_object_poses(tmp_path):
         g = f["data/demo_0"]
         key = json.loads(f["data"].attrs["fte_camera_keys"])[0]
         frames = g[f"obs/{key}"][()]
-        box = g["obs/objects/box"][()]
-        pos = g["obs/eef_pos"][()]
+        if f["data"].attrs["fte_channel_order"] == "bgr":  # the Spot's order (the example's output)
+            frames = frames[..., ::-1]
         seed, idx = int(g.attrs["fte_seed"]), int(g.attrs["fte_index"])
+    # in the task frame, as the renderer's scene (the file stores the Spot's body frame)
+    box = read_object_poses(out / "demos.h5", "demo_0")["box"]
+    pos = read_teleop_h5(out / "demos.h5", "demo_0").pos
     vm = rnd.viewmats(np.eye(4), camera_perturbations(rnd.rig, seed, idx))[0]
     o = rnd.movable["box"].gaussians
     checked = 0

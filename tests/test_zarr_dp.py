@@ -169,7 +169,7 @@ def test_dp_zarr_layout_and_content(tmp_path, chunk_frames):
     assert fte["rot6d"] == "columns" and fte["action"] == "delta"
     assert fte["joint_states"] == "data/lowdim_joint_states" and fte["joint_names"] == [f"arm_j{j}" for j in range(7)]
     assert root["data/lowdim_joint_states"].attrs["names"] == [f"arm_j{j}" for j in range(7)]
-    assert dict(root["data/rgb_images_1"].attrs) == {"camera": "wrist", "key": "images_1"}
+    assert dict(root["data/rgb_images_1"].attrs) == {"camera": "wrist", "key": "images_1", "channel_order": "rgb"}
     assert root["data/lowdim_ee_states"].attrs["names"][3:9] == ["eef_R00", "eef_R10", "eef_R20", "eef_R01", "eef_R11",
                                                                  "eef_R21"]
 

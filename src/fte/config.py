@@ -172,6 +172,9 @@ class OutputConfig(_Model):
     image_codec: Literal["blosc", "jpegxl"] = "blosc"
     #: JPEG XL quality, 1..100 (JPEG-style; default 92; 100 = lossless); only with ``jpegxl``.
     image_quality: int | None = Field(None, ge=1, le=100)
+    #: Channel order of the images in dataset.zarr and demos.h5: ``rgb``, or ``bgr`` (OpenCV's, what
+    #: the Spot recorder stores and the authors' rollout feeds its policy). LeRobot is always RGB.
+    channel_order: Literal["rgb", "bgr"] = "rgb"
 
     @model_validator(mode="after")
     def _image_quality(self):

@@ -29,7 +29,8 @@ class Demo:
     ----------
     t : (T,) float64, s
         Strictly increasing timestamps (the first need not be zero).
-    pos : (T, 3) float64, robot base frame, m
+    pos : (T, 3) float64, task frame, m (fte's tool frame; files may store another frame, converted
+        when read: :mod:`fte.io.conventions`)
         End-effector positions.
     quat_xyzw : (T, 4) float64
         End-effector orientations, unit, scalar-last, sign-continuous.

@@ -30,6 +30,7 @@ from .progress import Reporter
 from .runs.folder import SHARDS_DIR, OutputFolder, Staging, is_no_space, no_space_error, synth_output_names
 from .task.outputs import FORMATS, OutputPlan, stored_samples, write_outputs
 from .task.plan import plan_task
+from .task.robot import load_expert, task_conventions
 
 __all__ = ["prepare", "run_synth", "run_eval", "batch_metrics", "scene_collisions", "SynthRequest", "SynthOutputs",
            "resolve_method", "RunSpec", "synth_range", "synth_shard", "finish_run", "DEFAULT_SHARD_SIZE",
@@ -41,7 +42,7 @@ DEFAULT_SHARD_SIZE = 8
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
     """Load the expert, segment it and fit its pose DMPs, checking it against the config."""
-    demo = load_demo(cfg.expert_path, demo_key=cfg.demo_key)
+    demo = load_expert(cfg)
     segs = segment(demo, cfg.segmentation)
     if cfg.segments and len(cfg.segments) != len(segs):
         raise FteError(
@@ -863,7 +864,9 @@ def run_eval(
     rep = Reporter(quiet)
     if cfg is not None and not isinstance(cfg, TaskConfig):
         cfg = load_config(cfg)
-    expert = load_demo(expert_path, demo_key=expert_key)
+    # The expert in the task's robot conventions when it records none (a recording from the robot).
+    expert = load_demo(expert_path, demo_key=expert_key,
+                       conventions=task_conventions(cfg) if cfg is not None else None)
     demos_path = Path(demos_path)
     if not demos_path.is_file():
         raise FteError(f"{demos_path}: no such file")

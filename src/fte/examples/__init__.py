@@ -86,16 +86,26 @@ def write_example(name: str, directory: Path | str, *, scene_assets: bool = True
     from ..io.atomic import atomic_path
     from ..io.teleop_h5 import write_teleop_h5
 
+    from ..config import config_from_dict
+    from ..demo import make_demo
+    from ..task.robot import task_conventions
+
     ex = get_example(name)
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     cfg = _plain(ex.config())
-    write_teleop_h5(d / cfg["expert"], [ex.expert()], keys=["demo_0"])
+    # The expert as the robot records it (the Spot: body frame, hand frame, open fraction), its
+    # conventions recorded too; fte reads it back into its own frames.
+    conv = task_conventions(config_from_dict(cfg, base_dir=d, source=f"example {name}"))
+    e = ex.expert()
+    pos, quat = conv.poses_to_file(e.pos, e.quat_xyzw)
+    stored = make_demo(e.t, pos, quat, conv.gripper_to_file(e.gripper), marks=e.marks, joints=e.joints,
+                       joint_names=e.joint_names, source=e.source, extras=e.extras)
+    write_teleop_h5(d / cfg["expert"], [stored], keys=["demo_0"], attrs=conv.attrs())
     tail = ""
     if scene_assets and cfg.get("scene"):
         import numpy as np
 
-        from ..config import config_from_dict
         from ..io.splat import write_ply
         from ..task.scene import build_task_scene
 

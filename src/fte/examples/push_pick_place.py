@@ -98,7 +98,9 @@ def config() -> dict:
         "scene": {"source": "procedural"},
         "cameras": cameras((1.1, -0.3, 0.55), (0.5, -0.06, 0.05)),
         "render": {"enabled": True},
-        "output": {"formats": ['dp-zarr', 'lerobot']},
+        # The Spot's image order in the Diffusion Policy zarr (and demos.h5): BGR, as its recorder stores
+        # OpenCV frames and the authors' rollout feeds them; LeRobot stays RGB.
+        "output": {"formats": ['dp-zarr', 'lerobot'], "channel_order": "bgr"},
         "synth": {"num_demos": 256, "seed": 0},
         # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
         # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.

@@ -102,6 +102,7 @@ def config() -> dict:
         },
         "cameras": cameras((1.15, 0.05, 0.5), (0.55, 0.05, 0.03)),
         "render": {"enabled": False},
+        "output": {"channel_order": "bgr"},  # the Spot's image order when images are rendered
         "synth": {"num_demos": 256, "seed": 0},
         # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
         # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.

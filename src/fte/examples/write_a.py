@@ -100,6 +100,7 @@ def config() -> dict:
                     "contact_tol_m": 0.003, "object": "board"},
         "cameras": cameras((1.05, 0.0, 0.55), (0.6, 0.0, 0.0)),
         "render": {"enabled": False},
+        "output": {"channel_order": "bgr"},  # the Spot's image order when images are rendered
         "synth": {"num_demos": 256, "seed": 0},
         # The packaged Spot Arm, its base where every sample of the task is in reach (README "Robot").
         # Open = a 8 cm gap at the jaw tips (the rendered gripper's opening), not the 90 deg joint limit.

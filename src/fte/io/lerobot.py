@@ -316,6 +316,9 @@ class LeRobotWriter(StagedWriter):
     chunks_size, data_files_size_in_mb, video_files_size_in_mb
         lerobot's file-rollover limits (1000 files per chunk, 100 MB, 200 MB, lerobot 0.6.1's
         defaults), also stored in ``info.json``.
+    extra_meta : dict, optional
+        More entries of ``meta/fte.json`` (the run's conventions: :mod:`fte.io.conventions`).
+        Images are always RGB, LeRobot's convention (``"channel_order": "rgb"``).
 
     Examples
     --------
@@ -346,10 +349,12 @@ class LeRobotWriter(StagedWriter):
         chunks_size: int = DEFAULT_CHUNK_SIZE,
         data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
         video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+        extra_meta: Mapping[str, Any] | None = None,
     ) -> None:
         for m in ("pyarrow", "av"):
             require(m, "datasets", "the LeRobot export")
         self.root = Path(root)
+        self._extra_meta = dict(extra_meta or {})
         self.path = self.root
         parent = self.root.parent
         if not parent.is_dir():
@@ -795,6 +800,8 @@ class LeRobotWriter(StagedWriter):
             "joint_names": list(self.joint_names or ()) if self.has_joints else [],
             "object_states": OBJECTS_FEATURE if self.object_names else "absent",
             "object_names": list(self.object_names or ()),
+            "channel_order": "rgb",
+            **self._extra_meta,
         }
 
     def _finish(self) -> None:

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import h5py
 
-from ..demo import Demo
+from ..demo import Demo, make_demo
 from ..errors import input_error
+from .conventions import Conventions
 from .csvfile import read_csv
 from .npz import read_npz
 from .robomimic import read_robomimic
@@ -63,8 +64,9 @@ def load_demo(
     demo_key: str | int | None = None,
     fmt: str | None = None,
     load_images: bool = False,
+    conventions: Conventions | None = None,
 ) -> Demo:
-    """Load and validate an expert demo.
+    """Load and validate an expert demo, in fte's frames.
 
     Parameters
     ----------
@@ -77,6 +79,10 @@ def load_demo(
         Force the format: one of :data:`DEMO_FORMATS` (``"teleop"`` is an alias of ``"teleop-h5"``).
     load_images : bool
         HDF5 only: keep image observations in ``Demo.extras``.
+    conventions : Conventions, optional
+        The frames and gripper value the file stores (:mod:`fte.io.conventions`; for a task with
+        a robot, the robot's: :func:`fte.task.robot.task_conventions`). A teleop HDF5 file that
+        records its own (written by fte) is read in those. None: fte's own frames.
 
     Returns
     -------
@@ -107,9 +113,15 @@ def load_demo(
     if kind in ("npz", "csv") and demo_key is not None:
         raise input_error(path, "demo_key", f"a {kind} file holds one demo; demo_key applies to HDF5 files only")
     if kind == "teleop-h5":
-        return read_teleop_h5(path, demo_key, load_images=load_images)
+        return read_teleop_h5(path, demo_key, load_images=load_images, conventions=conventions)
     if kind == "robomimic":
-        return read_robomimic(path, demo_key, load_images=load_images)
-    if kind == "npz":
-        return read_npz(path)
-    return read_csv(path)
+        demo = read_robomimic(path, demo_key, load_images=load_images)
+    elif kind == "npz":
+        demo = read_npz(path)
+    else:
+        demo = read_csv(path)
+    if conventions is None or conventions.is_identity:
+        return demo
+    pos, quat = conventions.poses_from_file(demo.pos, demo.quat_xyzw)
+    return make_demo(demo.t, pos, quat, conventions.gripper_from_file(demo.gripper), marks=demo.marks,
+                     joints=demo.joints, joint_names=demo.joint_names, source=demo.source, extras=demo.extras)

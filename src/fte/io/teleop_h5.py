@@ -36,9 +36,10 @@ import numpy as np
 from ..demo import Demo, make_demo, marks_to_indices
 from ..errors import FteError, input_error
 from .actions import ACTION_DIM, actions_from_poses
+from .conventions import Conventions
 from .writer import StagedWriter, ensure_space
 
-__all__ = ["list_demo_keys", "read_teleop_h5", "read_object_poses", "TeleopH5Writer", "write_teleop_h5"]
+__all__ = ["list_demo_keys", "read_teleop_h5", "file_conventions", "read_object_poses", "TeleopH5Writer", "write_teleop_h5"]
 
 _DEMO_RE = re.compile(r"^demo_(\d+)$")
 
@@ -211,8 +212,20 @@ def _rate_hz(*groups) -> float | None:
 # reader
 
 
-def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *, load_images: bool = False) -> Demo:
-    """Read one demo of a teleop HDF5 file.
+def file_conventions(f: h5py.File) -> Conventions | None:
+    """The conventions a teleop HDF5 file records (``data`` attribute ``fte_conventions``; files
+    written by fte), or None."""
+    data = f.get("data")
+    if isinstance(data, h5py.Group):
+        c = Conventions.from_attrs(data.attrs)
+        if c is not None:
+            return c
+    return Conventions.from_attrs(f.attrs)
+
+
+def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *, load_images: bool = False,
+                   conventions: Conventions | None = None) -> Demo:
+    """Read one demo of a teleop HDF5 file, in fte's frames (:mod:`fte.io.conventions`).
 
     Parameters
     ----------
@@ -221,11 +234,16 @@ def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *
         ``"demo_3"`` or ``3``. Default: the first demo (with a warning when there are several).
     load_images : bool
         Keep ``obs/images_*`` datasets, (T, H, W, 3) uint8, in ``Demo.extras`` (off by default:
-        images are large).
+        images are large), in the channel order the file records (``fte_channel_order``).
+    conventions : Conventions, optional
+        How the file stores poses and the gripper when it records nothing itself (an expert from a
+        robot's recorder: the task's robot conventions); a file written by fte is read in the
+        conventions it records. None and nothing recorded: fte's own frames.
 
     Returns
     -------
     Demo
+        In fte's frames: task-frame positions of fte's tool frame, gripper 0 open .. 1 closed.
         ``source`` is ``"<path>[<key>]"``. Timestamps come from ``obs/t`` (or ``obs/timestamp``),
         else from a ``rate_hz`` attribute on the demo, ``data`` or root group (``t = i / rate_hz``).
         Marks come from ``obs/marks`` or ``obs/mark`` (per-step flags or indices), else the
@@ -290,7 +308,11 @@ def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *
             for name in sorted(obs.keys()):
                 if name.startswith("images_") and isinstance(obs[name], h5py.Dataset):
                     extras[name] = obs[name][()]
+        conv = file_conventions(f) or conventions
 
+    if conv is not None and not conv.is_identity:
+        pos, quat = conv.poses_from_file(pos, quat)
+        grip = conv.gripper_from_file(grip)
     return make_demo(
         t, pos, quat, grip, marks=marks, joints=joints, joint_names=names, source=src, extras=extras,
     )
@@ -301,16 +323,20 @@ def read_teleop_h5(path: str | os.PathLike, demo_key: str | int | None = None, *
 
 
 def read_object_poses(path: str | os.PathLike, demo_key: str | int | None = None) -> dict[str, np.ndarray]:
-    """A demo's ``obs/objects/<name>`` poses: name -> (T, 7) ``[x, y, z, qx, qy, qz, qw]`` (empty
-    when the file stores none)."""
+    """A demo's ``obs/objects/<name>`` poses in the task frame: name -> (T, 7) ``[x, y, z, qx, qy,
+    qz, qw]`` (empty when the file stores none; converted from the frame the file records)."""
     with open_h5(path) as f:
         data = _data_group(f, path)
         key = select_demo_key(demo_keys_of(data), demo_key, path)
         grp = data[key]["obs"]
         if "objects" not in grp:
             return {}
-        return {nm: read_dataset(grp["objects"], nm, str(path), f"data/{key}/obs/objects/{nm}")
-                for nm in grp["objects"]}
+        conv = file_conventions(f)
+        out = {nm: read_dataset(grp["objects"], nm, str(path), f"data/{key}/obs/objects/{nm}")
+               for nm in grp["objects"]}
+    if conv is not None and not conv.is_identity:
+        out = {nm: conv.objects_from_file(v) for nm, v in out.items()}
+    return out
 
 
 def _attr_value(v: Any):

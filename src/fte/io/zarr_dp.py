@@ -55,6 +55,7 @@ from ..errors import FteError, input_error
 from ..extras import require
 from .actions import ACTION_DIM, STATE_DIM, action_names, convention_attrs, state_names
 from .atomic import move_into_place
+from .conventions import CHANNEL_ORDERS
 from .writer import StagedWriter
 from .episode import Episode, episode_layout
 
@@ -168,6 +169,10 @@ class DPZarrWriter(StagedWriter):
         ``ceil(2e6 / row_bytes)`` (50 000 rows for 10 float32).
     attrs : dict, optional
         JSON-serialisable attributes of the root group.
+    channel_order : {"rgb", "bgr"}
+        Channel order of the stored images (the episodes' images are RGB): ``bgr`` for a robot
+        stack that feeds its policy OpenCV images (the Spot rollout of the paper's authors); recorded
+        in the root's ``fte`` attributes and each image array's ``channel_order``.
 
     Examples
     --------
@@ -189,6 +194,7 @@ class DPZarrWriter(StagedWriter):
         image_compressor: Any = None,
         chunk_frames: int | None = None,
         attrs: Mapping[str, Any] | None = None,
+        channel_order: str = "rgb",
     ) -> None:
         zarr = require("zarr", "datasets", "the Diffusion Policy zarr export")
 
@@ -196,6 +202,9 @@ class DPZarrWriter(StagedWriter):
         parent = self.path.parent
         if not parent.is_dir():
             raise input_error(self.path, None, f"output directory {str(parent)!r} does not exist")
+        if channel_order not in CHANNEL_ORDERS:
+            raise input_error(path, "channel_order", f"expected one of {list(CHANNEL_ORDERS)}, got {channel_order!r}")
+        self.channel_order = channel_order
         self.cameras = tuple(str(c) for c in cameras)
         if len(set(self.cameras)) != len(self.cameras):
             raise input_error(self.path, "cameras", f"duplicate camera names in {list(self.cameras)}")
@@ -289,7 +298,8 @@ class DPZarrWriter(StagedWriter):
         for c, k in zip(self.cameras, self.camera_keys):
             h, w = self.image_shape
             self._app[f"rgb_{k}"] = self._array(f"rgb_{k}", (h, w, 3), np.dtype(np.uint8), 1,
-                                                {"camera": c, "key": k}, compressor=self.image_compressor,
+                                                {"camera": c, "key": k, "channel_order": self.channel_order},
+                                                compressor=self.image_compressor,
                                                 direct=True)
 
     def _check(self, ep: Episode) -> None:
@@ -340,7 +350,8 @@ class DPZarrWriter(StagedWriter):
         for j, nm in enumerate(self.object_names):
             self._app[f"lowdim_object_{nm}"].append(ep.objects[:, j].astype(np.float32))
         for c, k in zip(self.cameras, self.camera_keys):
-            self._app[f"rgb_{k}"].append(ep.images[c])
+            im = ep.images[c]
+            self._app[f"rgb_{k}"].append(np.ascontiguousarray(im[..., ::-1]) if self.channel_order == "bgr" else im)
         self._total += ep.n
         self._ends.append(self._total)
 
@@ -357,6 +368,9 @@ class DPZarrWriter(StagedWriter):
         self._check_open()
         s = zarr.open_group(str(src), mode="r", zarr_format=2)
         info = dict(s.attrs).get("fte", {})
+        if self.cameras and info.get("channel_order", "rgb") != self.channel_order:
+            raise input_error(src, "channel_order", f"images stored {info.get('channel_order', 'rgb')}, this writer "
+                                                    f"stores {self.channel_order}")
         if tuple(info.get("cameras", ())) != self.cameras or tuple(info.get("camera_keys", ())) != self.camera_keys:
             raise input_error(src, "cameras", f"cameras {info.get('cameras')} / keys {info.get('camera_keys')} differ "
                                               f"from this writer's {list(self.cameras)} / {list(self.camera_keys)}")
@@ -431,7 +445,8 @@ class DPZarrWriter(StagedWriter):
                     "joint_states": "data/lowdim_joint_states" if self.has_joints else "absent",
                     "joint_names": list(self.joint_names or ()),
                     "object_names": list(self.object_names or ()),
-                    "image_codec": _codec_id(self.image_compressor) if self.cameras else None},
+                    "image_codec": _codec_id(self.image_compressor) if self.cameras else None,
+                    "channel_order": self.channel_order},
             **self._attrs,
         })
         zarr.consolidate_metadata(str(self._tmp), zarr_format=2)
@@ -483,6 +498,8 @@ class FrameReader:
         self.root = Path(root)
         self.group = zarr.open_group(str(self.root), mode="r", zarr_format=2)
         self._meta: dict[str, tuple] = {}
+        #: Channel order of the stored images (``rgb`` for zarrs written before it was recorded).
+        self.channel_order = str(dict(self.group.attrs.get("fte", {})).get("channel_order", "rgb"))
 
     def read(self, name: str, start: int, stop: int) -> np.ndarray:
         """Rows ``start:stop`` of ``data/<name>`` as an array (rows, *row_shape)."""

@@ -21,6 +21,7 @@ from .collision import (
                         collision_points,
                         posed_collision_points,
 )
+from .conventions import robot_conventions, stored_ee_states
 from .feasibility import REASONS, Feasibility, check_feasibility, joint_speeds
 from .hand import hand_body, hand_joints
 from .ik import IKResult, arm_q_of_demo, ik_first_pose, q0_from_demo, solve_ik
@@ -46,5 +47,5 @@ __all__ = [
     "check_feasibility", "collision_points", "hand_body", "hand_joints", "ik_first_pose", "joint_speeds", "link_poses", "load_meshes",
     "load_robot", "panda_options", "panda_urdf", "posed_collision_points", "posed_robot_gaussians",
     "q0_from_demo", "robot_preset", "robot_surface", "robot_surface_points", "solve_ik", "spot_arm_options", "spot_arm_urdf",
-    "tool_jacobians", "tool_poses",
+    "tool_jacobians", "tool_poses", "robot_conventions", "stored_ee_states",
 ]

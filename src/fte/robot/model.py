@@ -19,7 +19,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import numpy as np
 from pydantic import ConfigDict, Field, field_validator
@@ -120,6 +120,23 @@ class RobotOptions:
         tool point.
     hand_spacing_m : float
         Spacing of those points, m.
+    dataset_frame : {"task", "base"}
+        The frame files store positions in: fte's task frame, or the robot's base (the URDF root
+        link; the Spot's ``body``), which is what the robot reports and is commanded in.
+    ee_frame : str, optional
+        URDF frame (link or joint name) of the end effector the files store, composed with
+        ``ee_offset``; it must be rigid with ``tool_frame``. None: fte's tool frame.
+    ee_offset : PoseOptions
+        ``urdf_ee_frame_from_ee``.
+    ee_name : str, optional
+        The stored end-effector frame's name, recorded in every file (default ``ee_frame``, or
+        ``tool``).
+    gripper_value : {"closed_fraction", "open_fraction"}
+        What files store as the gripper value: fte's closed fraction (0 open, 1 closed), or the
+        open fraction of the finger joint's range, ``(q - q_closed) / (q_full_open - q_closed)``
+        with ``q_closed = gripper_map[1]`` and ``q_full_open`` the joint's URDF limit on the open
+        side (the Spot's ``gripper_open_percentage / 100``). Experts without recorded conventions
+        are read in these conventions (:mod:`fte.io.conventions`).
     """
 
     urdf: Annotated[str, Field(min_length=1)]
@@ -144,6 +161,11 @@ class RobotOptions:
     collision_margin_m: Annotated[float, Field(ge=0, le=0.2)] = 0.005
     avoid_with_hand: bool = True
     hand_spacing_m: Annotated[float, Field(gt=0.002, le=0.5)] = 0.045
+    dataset_frame: Literal["task", "base"] = "task"
+    ee_frame: Optional[str] = None
+    ee_offset: PoseOptions = PoseOptions()
+    ee_name: Optional[str] = Field(None, pattern=r"^[A-Za-z0-9_.\-]+$")
+    gripper_value: Literal["closed_fraction", "open_fraction"] = "closed_fraction"
 
     @field_validator("gripper_joints", mode="before")
     @classmethod
@@ -205,6 +227,10 @@ class Robot:
     tool_joint : int, pinocchio joint the tool frame is attached to
     joint_from_tool : (4, 4) float64, tool frame (fte's, offset included) in that joint's frame
     tol_pos_m, tol_rot_rad : float
+    base_link : str, the URDF root link (the base frame's name)
+    ee_name : str, the name of the end-effector frame the files store
+    tool_from_ee : (4, 4) float64, that frame in fte's tool frame (identity: the tool frame)
+    gripper_full_open : float, the gripper joint's limit on the open side (joint value)
     """
 
     options: RobotOptions
@@ -228,6 +254,10 @@ class Robot:
     joint_from_tool: np.ndarray
     tol_pos_m: float
     tol_rot_rad: float
+    base_link: str = "base"
+    ee_name: str = "tool"
+    tool_from_ee: np.ndarray = field(default_factory=lambda: np.eye(4))
+    gripper_full_open: float = 0.0
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -284,6 +314,13 @@ def spot_arm_urdf() -> Path:
 SPOT_TOOL_OFFSET_XYZW = tuple(float(x) for x in Rotation.from_matrix(
     np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])).as_quat())
 
+#: Spot's ``hand`` frame in ``arm_link_wr1``: 0.19557 m along the wrist's x, no rotation (x out of the
+#: gripper). Source: a robot state the authors' recorder logged (AssistiveRoboticsUNH/spot-meta-teleop,
+#: ``state_example.json``: ``transforms_snapshot`` gives ``body_tform_link_wr1`` and ``body_tform_hand``;
+#: ``inv(body_tform_link_wr1) @ body_tform_hand`` = (0.195570, 7e-13, 2e-9) m, identity rotation; the
+#: packaged URDF's forward kinematics at that state's arm joints gives ``body_tform_link_wr1`` to 1e-7).
+SPOT_HAND_IN_WR1 = (0.19557, 0.0, 0.0)
+
 #: Spot Arm base (the ``body`` link) in the built-in examples' task frame (table top at z = 0, the
 #: workspace around x 0.3..0.75 m): chosen so that every sample of the examples is reachable with the
 #: tool pointing down (see ``benchmarks/bench_ik.py`` / the report of the robot work).
@@ -298,7 +335,9 @@ def spot_arm_options(**overrides) -> RobotOptions:
 
     Arm joints ``arm_sh0 .. arm_wr1`` (6), gripper ``arm_f1x`` (0 open -> -1.57 rad, 1 closed -> 0),
     tool ``arm_tool_jaw_tip`` turned so that fte's tool z is the jaw's x, base at
-    :data:`SPOT_EXAMPLE_BASE_POS`. Keyword arguments replace fields (e.g. ``base=PoseOptions(...)``).
+    :data:`SPOT_EXAMPLE_BASE_POS`. Files are in the Spot's own conventions: positions in ``body``,
+    the ``hand`` frame (:data:`SPOT_HAND_IN_WR1`), the gripper as the open fraction (1 = open).
+    Keyword arguments replace fields (e.g. ``base=PoseOptions(...)``).
     """
     kw = dict(
         urdf=str(spot_arm_urdf()),
@@ -309,6 +348,11 @@ def spot_arm_options(**overrides) -> RobotOptions:
         tool_offset=PoseOptions(quat_xyzw=SPOT_TOOL_OFFSET_XYZW),
         base=PoseOptions(pos=SPOT_EXAMPLE_BASE_POS),
         rest_q=SPOT_EXAMPLE_REST_Q,
+        dataset_frame="base",
+        ee_frame="arm_link_wr1",
+        ee_offset=PoseOptions(pos=SPOT_HAND_IN_WR1),
+        ee_name="hand",
+        gripper_value="open_fraction",
     )
     kw.update(overrides)
     return RobotOptions(**kw)
@@ -491,7 +535,9 @@ def load_robot(options: RobotOptions, base_dir: str | os.PathLike | None = None)
     if not urdf.is_file():
         raise input_error(urdf, None, "URDF file not found")
     pkg = tuple(str(p if Path(p).is_absolute() else base / p) for p in options.package_dirs)
-    _check_urdf_xml(urdf, pkg)
+    xml = _check_urdf_xml(urdf, pkg)
+    children = {c.get("link") for j in xml.iter("joint") for c in j.iter("child")}
+    roots = [lk.get("name") for lk in xml.iter("link") if lk.get("name") not in children]
     pin = _import_pinocchio()
     try:
         model = pin.buildModelFromUrdf(str(urdf))
@@ -521,6 +567,7 @@ def load_robot(options: RobotOptions, base_dir: str | os.PathLike | None = None)
     jft[:3, :3] = fr.placement.rotation
     jft[:3, 3] = fr.placement.translation
     jft = jft @ options.tool_offset.matrix()
+    tool_from_ee = _tool_from_ee(model, options, urdf, tool_joint, jft)
     # The arm joints should move the tool.
     support = set()
     j = tool_joint
@@ -570,8 +617,48 @@ def load_robot(options: RobotOptions, base_dir: str | os.PathLike | None = None)
         q_default=q_default, rest_q=rest, task_from_base=options.base.matrix(), tool_joint=tool_joint,
         joint_from_tool=jft, tol_pos_m=float(options.ik_tol_pos_m),
         tol_rot_rad=float(np.deg2rad(options.ik_tol_rot_deg)),
+        base_link=roots[0] if roots else "base",
+        ee_name=options.ee_name or options.ee_frame or "tool", tool_from_ee=tool_from_ee,
+        gripper_full_open=_gripper_full_open(model, options, urdf, grip_ids, chain),
     )
     return robot
+
+
+def _tool_from_ee(model, options: RobotOptions, urdf: Path, tool_joint: int, jft: np.ndarray) -> np.ndarray:
+    # The stored end-effector frame must move with the tool (same pinocchio joint), so that one
+    # constant transform converts between them at every configuration.
+    if options.ee_frame is None:
+        return options.ee_offset.matrix()
+    if not model.existFrame(options.ee_frame):
+        frames = [f.name for f in model.frames]
+        raise input_error(urdf, "robot.ee_frame", f"no frame {options.ee_frame!r}; the URDF has {frames}")
+    fr = model.frames[model.getFrameId(options.ee_frame)]
+    if int(fr.parentJoint) != tool_joint:
+        raise input_error(urdf, "robot.ee_frame", f"{options.ee_frame!r} does not move rigidly with the tool frame "
+                          f"{options.tool_frame!r} (it hangs from another joint)")
+    jfe = np.eye(4)
+    jfe[:3, :3] = fr.placement.rotation
+    jfe[:3, 3] = fr.placement.translation
+    jfe = jfe @ options.ee_offset.matrix()
+    out = np.eye(4)
+    out[:3, :3] = jft[:3, :3].T @ jfe[:3, :3]
+    out[:3, 3] = jft[:3, :3].T @ (jfe[:3, 3] - jft[:3, 3])
+    return out
+
+
+def _gripper_full_open(model, options: RobotOptions, urdf: Path, grip_ids: np.ndarray, chain: Chain) -> float:
+    # The finger joint's widest opening: its URDF limit on the side of gripper_map's "open".
+    a, b = options.gripper_map
+    if not len(grip_ids):
+        return float(a)
+    qi = int(chain.qidx[grip_ids[0]])
+    lo, hi = float(model.lowerPositionLimit[qi]), float(model.upperPositionLimit[qi])
+    full = lo if a < b else hi
+    if options.gripper_value == "open_fraction":
+        if not np.isfinite(full) or abs(full - b) < 1e-9:
+            raise input_error(urdf, "robot.gripper_value", "the open fraction needs a finite URDF limit of the "
+                              f"gripper joint on the open side; {options.gripper_joints[0]!r} has [{lo}, {hi}]")
+    return float(full) if np.isfinite(full) else float(a)
 
 
 def urdf_options(urdf: str | os.PathLike, **overrides) -> RobotOptions:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import FteError
 from .shards import load_episodes
 
@@ -121,6 +123,8 @@ class ShardMerge:
             for _, ep_in in load_episodes(folder):
                 n = len(ep_in["t"])
                 images = {c: fz.read(k, row, row + n) for c, k in zip(cams, names)} if fz is not None else {}
+                if fz is not None and fz.channel_order == "bgr":  # LeRobot stores RGB
+                    images = {c: np.ascontiguousarray(v[..., ::-1]) for c, v in images.items()}
                 self._lw.add_episode(Episode(images=images, **ep_in))
                 row += n
         self.done += n_demos

@@ -21,7 +21,7 @@ states and actions in all three files (:mod:`fte.io.actions`), recorded in their
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +35,9 @@ from ..io.episode import Episode, resample_episode, resample_poses
 from ..io.teleop_h5 import TeleopH5Writer
 from ..methods import SynthResult
 from ..outcomes import expert_outcome, object_motion_of
+from ..robot.conventions import stored_ee_states
 from .plan import plan_task
+from .robot import task_conventions, task_robot
 
 __all__ = ["OutputPlan", "write_outputs", "stored_samples", "dp_zarr_writer", "lerobot_writer", "FORMATS"]
 
@@ -159,7 +161,8 @@ def dp_zarr_writer(cfg: TaskConfig, path: Path, cams: tuple[str, ...], shape, ha
     return DPZarrWriter(path, cameras=cams, camera_keys=tuple(key_of[c] for c in cams), image_shape=shape,
                         has_joints=has_joints, joint_names=joint_names or None,
                         image_compressor=image_compressor(oc.image_codec, oc.image_quality) if cams else None,
-                        attrs={"fte_task": cfg.name})
+                        attrs={"fte_task": cfg.name, "fte_conventions": task_conventions(cfg).record()},
+                        channel_order=oc.channel_order)
 
 
 def lerobot_writer(cfg: TaskConfig, root: Path, cams: tuple[str, ...], shape, has_joints: bool,
@@ -173,7 +176,8 @@ def lerobot_writer(cfg: TaskConfig, root: Path, cams: tuple[str, ...], shape, ha
     key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
     return LeRobotWriter(root, fps=int(round(rate)), cameras=cams, camera_keys=tuple(key_of[c] for c in cams),
                          image_shape=shape, default_task=cfg.output.task_text or cfg.description or cfg.name,
-                         codec=cfg.output.lerobot_codec, has_joints=has_joints, joint_names=joint_names or None)
+                         codec=cfg.output.lerobot_codec, has_joints=has_joints, joint_names=joint_names or None,
+                         extra_meta={"conventions": task_conventions(cfg).record()})
 
 
 def _stage(stack: contextlib.ExitStack, writer, staged: list | None):
@@ -241,6 +245,11 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     joint_names = tuple(plan.joint_names) or (
         () if arm_q is None else tuple(f"joint_{j}" for j in range(arm_q.shape[2])))
     conv = {"kind": oc.action, "rot6d": oc.rot6d}
+    # The files speak the robot's conventions (frames, end effector, gripper value); the renderer
+    # and everything computed here keep fte's own.
+    robot = plan.robot if plan.robot is not None else task_robot(cfg)
+    fc = task_conventions(cfg, robot)
+    bgr = oc.channel_order == "bgr"
     # Every object's pose at every sample, by the task's semantics (fte.outcomes, the same the
     # task stage checks); demos.h5 stores them at the stored samples and the renderer draws them.
     motion = plan.object_motion
@@ -263,7 +272,8 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             "fte_h5_images": bool(h5_images and cams),
             **{f"fte_{k}": v for k, v in convention_attrs(oc.action, oc.rot6d).items()},
             "fte_joint_states": "obs/arm_q" if arm_q is not None else "absent",
-            **plan.extra_attrs}), staged)
+            "fte_channel_order": oc.channel_order if h5_images and cams else "none",
+            **fc.attrs(), **plan.extra_attrs}), staged)
         shape = (cfg.cameras[0].height, cfg.cameras[0].width) if cams else None
         if plan.render and len({(c.height, c.width) for c in cfg.cameras}) > 1 and plan.formats:
             raise FteError("datasets need all cameras at one image size; give every camera the same width/height")
@@ -279,9 +289,11 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         offset = 0
         if plan.include_expert:
             eo = expert_outcome(plan_task(cfg), model).motion.xyzw()
-            h5.add(expert, key="demo_0", attrs={"fte_expert": True},
-                   actions=actions_from_poses(expert.pos, expert.quat_xyzw, expert.gripper, **conv),
-                   objects={nm: v[0] for nm, v in eo.items()} or None)
+            ep_, eq_ = fc.poses_to_file(expert.pos, expert.quat_xyzw)
+            eg_ = fc.gripper_to_file(expert.gripper)
+            h5.add(replace(expert, pos=ep_, quat_xyzw=eq_, gripper=eg_), key="demo_0", attrs={"fte_expert": True},
+                   actions=actions_from_poses(ep_, eq_, eg_, **conv),
+                   objects={nm: fc.objects_to_file(v[0]) for nm, v in eo.items()} or None)
             offset = 1
         # Entered last, so left first: its writes are done (or dropped) before any writer is
         # finished or aborted; an exception of a write is raised here and aborts every writer.
@@ -315,7 +327,8 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                     frames = renderer.render_episode(pr, qr, gr, traj, perturbation=pert,
                                                      jitter_seed=[res.perturbations.seed, idx, 0x1D],
                                                      progress=_frame_progress(bar, i, n), joints=jr)
-                    images = {k: frames[c] for k, c in zip(keys, cams)} if h5_images else {}
+                    images = {k: (np.ascontiguousarray(frames[c][..., ::-1]) if bgr else frames[c])
+                              for k, c in zip(keys, cams)} if h5_images else {}
                     attrs["fte_camera_perturbation"] = {c: {"trans_m": pt[0].round(6).tolist(),
                                                             "rotvec_rad": pt[1].round(6).tolist()}
                                                         for c, pt in zip(cams, pert)}
@@ -324,9 +337,20 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
                         for c in cams:
                             info["contact"][c].append((idx, [frames[c][j] for j in pick], tr[pick] - tr[0]))
                 t, p, q, g, jq = tr, pr, qr, gr, jr
+            # What the robot reports: with joints, its end-effector frame by forward kinematics and
+            # the finger joint's gripper value (what its rollout feeds a policy); else the
+            # synthesized pose in the stored frames.
+            if jq is not None and robot is not None:
+                p, q, g = stored_ee_states(robot, fc, jq)
+            else:
+                p, q = fc.poses_to_file(p, q)
+                g = fc.gripper_to_file(g)
+            objs = {nm: fc.objects_to_file(v) for nm, v in objs.items()}
+            if resample:
+                oa_f = None if oa is None else np.stack([objs[nm] for nm in obj_names], axis=1)
                 ep_in = dict(t=t, eef_pos=p, eef_quat_xyzw=q, gripper=g, joints=jq, joint_names=joint_names,
                              task=task_text, attrs={"fte_index": idx}, rot6d=oc.rot6d, action_kind=oc.action,
-                             objects=oa, object_names=obj_names if oa is not None else ())
+                             objects=oa_f, object_names=obj_names if oa_f is not None else ())
                 ep = Episode(images={c: frames[c] for c in cams} if renderer is not None else {}, **ep_in)
             attrs["fte_segment_bounds"] = np.asarray(bounds, dtype=np.int64)
             act = ep.actions if resample else actions_from_poses(p, q, g, **conv)

@@ -159,10 +159,10 @@ def check_synth(cfg: TaskConfig, num_demos: int, out_dir: str | os.PathLike | No
     if request is not None:
         check_ray(request.workers, request.ray_address)
     if expert is None:
-        from ..io.loaders import load_demo
+        from .robot import load_expert
 
         try:
-            expert = load_demo(cfg.expert_path, demo_key=cfg.demo_key)
+            expert = load_expert(cfg)
         except FteError:
             raise
         except (OSError, KeyError, ValueError, RuntimeError, TypeError) as e:  # h5py on a damaged file

@@ -12,10 +12,11 @@ import numpy as np
 
 from ..config import TaskConfig, load_config
 from ..errors import FteError, input_error
-from ..robot import Robot, load_robot, robot_surface_points
+from ..io.conventions import FTE_CONVENTIONS, Conventions
+from ..robot import Robot, load_robot, robot_conventions, robot_surface_points
 from ..robot.model import urdf_options
 
-__all__ = ["task_robot", "render_robot", "robot_target"]
+__all__ = ["task_robot", "render_robot", "robot_target", "task_conventions", "load_expert"]
 
 
 def task_robot(cfg: TaskConfig) -> Robot | None:
@@ -30,6 +31,25 @@ def task_robot(cfg: TaskConfig) -> Robot | None:
     if cfg.robot is None:
         return None
     return load_robot(cfg.robot, cfg.base_dir)
+
+
+def task_conventions(cfg: TaskConfig, robot: Robot | None = None) -> Conventions:
+    """How the task's files store poses and the gripper: its robot's conventions
+    (:func:`fte.robot.robot_conventions`), fte's own frames without a robot.
+
+    ``robot``: the task's robot when already loaded (else it is loaded here).
+    """
+    if cfg.robot is None:
+        return FTE_CONVENTIONS
+    return robot_conventions(robot if robot is not None else task_robot(cfg))
+
+
+def load_expert(cfg: TaskConfig, robot: Robot | None = None):
+    """The task's expert demo in fte's frames: read in its robot's conventions when the file
+    records none of its own (a recording from the robot; :func:`fte.io.loaders.load_demo`)."""
+    from ..io.loaders import load_demo
+
+    return load_demo(cfg.expert_path, demo_key=cfg.demo_key, conventions=task_conventions(cfg, robot))
 
 
 def render_robot(cfg: TaskConfig) -> bool:
