@@ -18,15 +18,36 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation, Slerp
 
 
+def _to_tool_in_task(pos: np.ndarray, quat: np.ndarray, rec: dict) -> tuple[np.ndarray, np.ndarray]:
+    """A file's stored end-effector poses back to the tool frame in the task frame, from the
+    conventions record it keeps (``fte_conventions``: ``frame_from_task`` and ``tool_from_ee``,
+    4x4), with plain matrix products: ``task_from_tool = inv(frame_from_task) @ frame_from_ee @
+    inv(tool_from_ee)``."""
+    f_t = np.asarray(rec["frame_from_task"], dtype=np.float64)
+    t_e = np.asarray(rec["tool_from_ee"], dtype=np.float64)
+    m = np.tile(np.eye(4), (len(pos), 1, 1))
+    m[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
+    m[:, :3, 3] = pos
+    out = np.linalg.inv(f_t) @ m @ np.linalg.inv(t_e)
+    return out[:, :3, 3], Rotation.from_matrix(out[:, :3, :3]).as_quat()
+
+
 def read_demos(path: Path) -> list[dict]:
-    """Every demo of a teleop HDF5 file, in index order: pos, quat_xyzw (float64) and the attributes."""
+    """Every demo of a teleop HDF5 file, in index order: pos, quat_xyzw (float64, fte's tool in the
+    task frame: converted with the conventions the file records) and the attributes."""
+    import json
+
     out = []
     with h5py.File(path, "r") as f:
+        rec = f["data"].attrs.get("fte_conventions")
+        rec = json.loads(rec) if rec is not None else None
         keys = sorted(f["data"].keys(), key=lambda k: int(k.split("_")[1]))
         for k in keys:
             g = f["data"][k]
-            out.append({"pos": g["obs/eef_pos"][:].astype(np.float64),
-                        "quat": g["obs/eef_quat"][:].astype(np.float64), "attrs": dict(g.attrs)})
+            p, q = g["obs/eef_pos"][:].astype(np.float64), g["obs/eef_quat"][:].astype(np.float64)
+            if rec is not None:
+                p, q = _to_tool_in_task(p, q, rec)
+            out.append({"pos": p, "quat": q, "attrs": dict(g.attrs)})
     return out
 
 

@@ -28,7 +28,7 @@ from .outcomes import task_outcome
 from .task.preflight import check_synth
 from .progress import Reporter
 from .runs.folder import SHARDS_DIR, OutputFolder, Staging, is_no_space, no_space_error, synth_output_names
-from .task.outputs import FORMATS, OutputPlan, stored_samples, write_outputs
+from .task.outputs import FORMATS, OutputPlan, conventions_summary, stored_samples, write_outputs
 from .task.plan import plan_task
 from .task.robot import load_expert, task_conventions
 
@@ -570,6 +570,7 @@ def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq:
     if written.get("task") is not None:
         extra["task_check"] = written["task"]
     extra["outputs"] = {"demos_h5": str(h5), "rate_hz": written["rate_hz"], "cameras": list(written["cameras"]),
+                        "conventions": task_conventions(cfg).record(), "channel_order": cfg.output.channel_order,
                         **{k: str(staging.final(written[k])) for k in ("dp_zarr", "lerobot") if k in written}}
     if other is not None:
         arm = None
@@ -613,6 +614,8 @@ def finish_run(spec: RunSpec, ctx, res: SynthResult, written: dict, staging, rq:
     with rep.stage("verifying and publishing the outputs"):
         staging.publish(cfg.name)
     rep.info(f"wrote {h5}, {mj} and {len(figs)} plots")
+    for line in conventions_summary(cfg, tuple(spec.formats), bool(written["cameras"])):
+        rep.info(line)
     return SynthOutputs(out, h5, mj, tuple(figs), report["summary"])
 
 

@@ -649,8 +649,8 @@ def _tool_from_ee(model, options: RobotOptions, urdf: Path, tool_joint: int, jft
 def _gripper_full_open(model, options: RobotOptions, urdf: Path, grip_ids: np.ndarray, chain: Chain) -> float:
     # The finger joint's widest opening: its URDF limit on the side of gripper_map's "open".
     a, b = options.gripper_map
-    if not len(grip_ids):
-        return float(a)
+    if not len(grip_ids) or not (np.isfinite(a) and np.isfinite(b)):
+        return float(a)  # a non-finite map is the checks' to report (fte.task.preflight)
     qi = int(chain.qidx[grip_ids[0]])
     lo, hi = float(model.lowerPositionLimit[qi]), float(model.upperPositionLimit[qi])
     full = lo if a < b else hi

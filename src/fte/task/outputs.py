@@ -39,7 +39,8 @@ from ..robot.conventions import stored_ee_states
 from .plan import plan_task
 from .robot import task_conventions, task_robot
 
-__all__ = ["OutputPlan", "write_outputs", "stored_samples", "dp_zarr_writer", "lerobot_writer", "FORMATS"]
+__all__ = ["OutputPlan", "write_outputs", "stored_samples", "dp_zarr_writer", "lerobot_writer", "FORMATS",
+           "conventions_summary"]
 
 #: Dataset formats besides demos.h5.
 FORMATS = ("dp-zarr", "lerobot")
@@ -141,6 +142,26 @@ def stored_samples(t: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray, grippe
         return t, pos, quat_xyzw, gripper, joints, np.asarray(bounds), None
     tr, pr, qr, gr, jr = resample_episode(t, pos, quat_xyzw, gripper, rate_hz, joints=joints)
     return tr, pr, qr, gr, jr, np.unique(_nearest(tr, t[np.asarray(bounds)])), _nearest(t, tr)
+
+
+def conventions_summary(cfg: TaskConfig, formats: tuple[str, ...], render: bool) -> list[str]:
+    """Lines for the run's summary: the stored conventions, and what a Spot user must know.
+
+    The Spot fork of Diffusion Policy (``SpotZarrImageDataset``) never registers image codecs, so
+    a JPEG XL zarr fails to load in its training as it is: said whenever both are on.
+    """
+    conv = task_conventions(cfg)
+    lines = [f"files: {conv.describe()}"]
+    if render and cfg.cameras:
+        order = cfg.output.channel_order.upper()
+        lines[0] += f"; images {order} in dataset.zarr / demos.h5" + (", RGB in lerobot/" if "lerobot" in formats else "")
+    if "dp-zarr" in formats and render and cfg.output.image_codec == "jpegxl" and (conv.frame, conv.ee_frame) == (
+            "body", "hand"):
+        lines.append("warning: dataset.zarr stores JPEG XL images, and the Spot fork's SpotZarrImageDataset does not "
+                     "register image codecs: its training fails to read them unless its process first calls "
+                     "imagecodecs.numcodecs.register_codecs() (or fte.io.image_codecs.register_codecs()); "
+                     "output.image_codec: blosc (the default) needs nothing")
+    return lines
 
 
 def _frame_progress(bar, i: int, n: int):

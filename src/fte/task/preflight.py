@@ -158,6 +158,7 @@ def check_synth(cfg: TaskConfig, num_demos: int, out_dir: str | os.PathLike | No
         check_packages(synth_features(cfg, request, bench_methods))
     if request is not None:
         check_ray(request.workers, request.ray_address)
+    check_robot_numbers(cfg)
     if expert is None:
         from .robot import load_expert
 
@@ -203,6 +204,17 @@ def check_cameras(cfg: TaskConfig) -> None:
                            "give each camera its own key")
 
 
+def check_robot_numbers(cfg: TaskConfig) -> None:
+    """The robot's per-joint numbers are finite (before the robot's conventions read the expert)."""
+    ro = cfg.robot
+    if ro is None:
+        return
+    for name in ("gripper_map", "rest_q", "velocity_limits", "acceleration_limits"):
+        v = getattr(ro, name, None)
+        if v is not None and not np.all(np.isfinite(np.asarray(v, dtype=np.float64))):
+            raise FteError(f"robot.{name}: {list(v)} holds a value that is not a finite number")
+
+
 def check_robot(cfg: TaskConfig, expert: Demo) -> None:
     """With a ``robot``: the URDF, its meshes, frames and joints load, and the arm can follow the
     expert's own path from its start configuration (else the base pose is wrong), and an expert
@@ -212,11 +224,7 @@ def check_robot(cfg: TaskConfig, expert: Demo) -> None:
     from ..joint_space import check_expert, start_configuration
     from .robot import task_robot
 
-    ro = cfg.robot
-    for name in ("gripper_map", "rest_q", "velocity_limits", "acceleration_limits"):
-        v = getattr(ro, name, None)
-        if v is not None and not np.all(np.isfinite(np.asarray(v, dtype=np.float64))):
-            raise FteError(f"robot.{name}: {list(v)} holds a value that is not a finite number")
+    check_robot_numbers(cfg)
     robot = task_robot(cfg)
     # The model reads an inverted (or infinite) pair as "no limit"; an inverted pair is a mistake.
     lo = np.asarray(robot.model.lowerPositionLimit, dtype=np.float64)[robot.arm_qidx]
