@@ -413,13 +413,17 @@ def _cmd_segment(a) -> int:
     labels: list[str] = []
     opts = SegmentOptions()
     demo_key = a.demo_key
+    conventions = None
     if a.task:
+        from .task.robot import task_conventions
+
         cfg = load_config(a.task)
         opts = cfg.segmentation
         labels = [s.label for s in cfg.segments]
-        # The task's demo, as fte synth loads it (--demo-key still picks another).
+        # The task's demo, as fte synth loads it (--demo-key still picks another), in its robot's conventions.
         demo_key = cfg.demo_key if demo_key is None else demo_key
-    demo = load_demo(a.demo, demo_key=demo_key)
+        conventions = task_conventions(cfg)
+    demo = load_demo(a.demo, demo_key=demo_key, conventions=conventions)
     if a.no_marks:
         opts = replace(opts, use_marks=False)
     if a.pause_min_s is not None:

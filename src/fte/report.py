@@ -228,7 +228,11 @@ def _summary_rows(m: dict, out: Path) -> list[list]:
         vals = [r[k] for r in per if k in r]
         rows.append([_esc(_label(k).removesuffix(" [share]")), f"{sum(vals)} of {len(vals)} demos ({sum(vals) / max(len(vals), 1):.1%})"])
     if o.get("cameras"):
-        rows.append(["cameras", _esc(", ".join(o["cameras"])) + f" at {o.get('rate_hz')} Hz"])
+        rows.append(["cameras", _esc(", ".join(o["cameras"])) + f" at {o.get('rate_hz')} Hz"
+                     + (f", images {_esc(o['channel_order'].upper())} in dataset.zarr / demos.h5"
+                        if o.get("channel_order") else "")])
+    if o.get("conventions"):
+        rows.append(["files store", _esc(o["conventions"].get("text", ""))])
     rows.append(["outputs", _esc(", ".join(_outputs(out, m)))])
     return rows
 
@@ -385,7 +389,6 @@ def _worst(per: list[dict], key: str, largest: bool, k: int = 5) -> list[dict]:
 
 def _worst_paths_png(demos_h5: Path, expert_pos: np.ndarray | None, groups: dict[str, list[str]]) -> bytes | None:
     """Top views of the worst demos' paths against the expert, one panel per ranking."""
-    import h5py
     import matplotlib
 
     matplotlib.use("Agg")
@@ -393,19 +396,21 @@ def _worst_paths_png(demos_h5: Path, expert_pos: np.ndarray | None, groups: dict
 
     if not demos_h5.is_file():
         return None
+    from .io.teleop_h5 import read_teleop_h5
+
     fig, axes = plt.subplots(1, len(groups), figsize=(5.2 * len(groups), 4.2), squeeze=False)
-    with h5py.File(demos_h5, "r") as f:
-        for ax, (title, keys) in zip(axes[0], groups.items()):
-            if expert_pos is not None:
-                ax.plot(expert_pos[:, 0], expert_pos[:, 1], "k-", lw=2.2, label="expert")
-            for key in keys:
-                p = f[f"data/{key}/obs/eef_pos"][()]
-                ax.plot(p[:, 0], p[:, 1], lw=1.2, label=key)
-            ax.set_title(title, fontsize=10)
-            ax.set_xlabel("x [m]")
-            ax.set_ylabel("y [m]")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.legend(fontsize=7, loc="best")
+    # the demos in the task frame, as the expert (read in the conventions the file records)
+    for ax, (title, keys) in zip(axes[0], groups.items()):
+        if expert_pos is not None:
+            ax.plot(expert_pos[:, 0], expert_pos[:, 1], "k-", lw=2.2, label="expert")
+        for key in keys:
+            p = read_teleop_h5(demos_h5, key).pos
+            ax.plot(p[:, 0], p[:, 1], lw=1.2, label=key)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
@@ -427,8 +432,9 @@ def _episode_frames(out: Path, m: dict, n_demos: int) -> list[np.ndarray] | None
             keys = json.loads(keys) if isinstance(keys, (str, bytes)) else [str(k) for k in keys]  # a JSON list
             demos = [k for k in sorted(f["data"].keys(), key=lambda s: int(s.split("_")[-1]))
                      if not f[f"data/{k}"].attrs.get("fte_expert", False)][:n_demos]
+            bgr = f["data"].attrs.get("fte_channel_order", "rgb") == "bgr"
             if keys and demos and all(k in f[f"data/{d}/obs"] for d in demos for k in keys):
-                return [np.concatenate(row, axis=1) for d in demos
+                return [np.concatenate(row, axis=1)[..., ::-1] if bgr else np.concatenate(row, axis=1) for d in demos
                         for row in zip(*(f[f"data/{d}/obs/{k}"][()] for k in keys))]
     z = out / "dataset.zarr"
     if z.is_dir():
@@ -443,7 +449,10 @@ def _episode_frames(out: Path, m: dict, n_demos: int) -> list[np.ndarray] | None
         ends = np.asarray(g["meta/episode_ends"][:])
         stop = int(ends[min(n_demos, len(ends)) - 1])
         imgs = [np.asarray(g[f"data/{k}"][:stop]) for k in keys]
-        return list(np.concatenate(imgs, axis=2))
+        frames = np.concatenate(imgs, axis=2)
+        if dict(g.attrs.get("fte", {})).get("channel_order", "rgb") == "bgr":  # the Spot's order: shown as RGB
+            frames = frames[..., ::-1]
+        return list(frames)
     return None
 
 
@@ -525,7 +534,10 @@ def write_synth_report(out_dir: str | Path, *, preview_demos: int = 3) -> Path:
         try:
             from .io.loaders import load_demo
 
-            expert = load_demo(m["expert"]).pos
+            from .io.conventions import Conventions
+
+            rec = m.get("outputs", {}).get("conventions")  # for an expert that records none
+            expert = load_demo(m["expert"], conventions=Conventions.from_record(rec) if rec else None).pos
         except Exception:  # noqa: BLE001 (the expert may have moved since the run; paths still show)
             expert = None
         png = _worst_paths_png(out / "demos.h5", expert, groups)
