@@ -174,3 +174,22 @@ def test_gsplat_args_of_a_fisheye():
     np.testing.assert_allclose(kw["radial_coeffs"], np.array([D_FE], np.float32))
     with pytest.raises(Exception):
         to_gsplat_args(*a, camera_model="pinhole", distortion=D_FE)
+
+
+def test_stored_image_is_the_rollouts_greyscale_then_area_resize():
+    """A greyscale sensor camera's stored frame is what the authors' rollout feeds a policy from a
+    greyscale body camera: GRAY2BGR of the sensor's luma, then cv2.resize(INTER_AREA) to 320x240;
+    a colour camera's is the resize alone."""
+    from fte.scene.render.demos import CameraRig, DemoRenderer
+
+    cams = tuple(Camera(K=K_FE * [[2], [2], [1]], viewmat=np.eye(4), height=480, width=640, name=n) for n in "ab")
+    rig = CameraRig(cams, (False, False), (None, None), (None, None), link=(None, None),
+                    output_size=((320, 240), (320, 240)), gray=(True, False))
+    holder = type("R", (), {"rig": rig})()
+    rng = np.random.default_rng(4)
+    img = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    sensor = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2BGR)
+    np.testing.assert_array_equal(DemoRenderer._stored(holder, 0, img),
+                                  cv2.resize(sensor, (320, 240), interpolation=cv2.INTER_AREA))
+    np.testing.assert_array_equal(DemoRenderer._stored(holder, 1, img),
+                                  cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA))

@@ -248,12 +248,16 @@ class DemoRenderer:
         return bool(self.rig.wrist[i] or self.rig.jitter[i] is not None or (lk is not None and not lk.static))
 
     def _stored(self, i: int, img: np.ndarray) -> np.ndarray:
-        """The sensor image as stored: greyscale replicated, shrunk to the output size."""
-        from .imaging import area_resize, gray_replicated
+        """The sensor image as stored: greyscale (at the sensor, as the robot gives it), shrunk to
+        the output size, the luma replicated to three channels (the resize acts per channel, so
+        shrinking one channel and replicating it is the same image)."""
+        from .imaging import area_resize, luma
 
-        if self.rig.gray_of(i):
-            img = gray_replicated(img)
         w, h = self.rig.size_of(i)
+        if self.rig.gray_of(i):
+            y = luma(img)
+            y = y if y.shape == (h, w) else area_resize(y, w, h)
+            return np.repeat(y[..., None], 3, axis=-1)
         return img if img.shape[:2] == (h, w) else area_resize(img, w, h)
 
     def render_frame(self, ee_pose, gripper, object_poses, perturbation=None, jitter_rng=None,

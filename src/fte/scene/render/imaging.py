@@ -19,11 +19,24 @@ import numpy as np
 
 from ...errors import input_error
 
-__all__ = ["gray_replicated", "area_resize", "area_weights"]
+__all__ = ["luma", "gray_replicated", "area_resize", "area_weights"]
 
 # OpenCV's fixed-point RGB -> grey coefficients of its 8-bit path (imgproc color_rgb: RY15, GY15,
 # BY15, 15 fractional bits, 9798 + 19235 + 3735 = 2^15): 0.299, 0.587, 0.114.
 _R2Y, _G2Y, _B2Y, _SHIFT = 9798, 19235, 3735, 15
+
+
+def luma(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 RGB -> (...) uint8 luma, OpenCV's ``COLOR_RGB2GRAY`` (see :func:`gray_replicated`)."""
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8 or a.shape[-1] != 3:
+        raise input_error("luma", "rgb", f"expected (..., 3) uint8, got {a.shape} {a.dtype}")
+    y = a[..., 0] * np.uint32(_R2Y)  # uint32 from here on (the sum stays below 2^23)
+    y += a[..., 1] * np.uint32(_G2Y)
+    y += a[..., 2] * np.uint32(_B2Y)
+    y += np.uint32(1 << (_SHIFT - 1))
+    y >>= np.uint32(_SHIFT)
+    return y.astype(np.uint8)
 
 
 def gray_replicated(rgb: np.ndarray) -> np.ndarray:
@@ -32,12 +45,8 @@ def gray_replicated(rgb: np.ndarray) -> np.ndarray:
     The luma is ``(9798 R + 19235 G + 3735 B + 2^14) >> 15``, OpenCV's ``COLOR_RGB2GRAY`` for 8-bit
     images; replicating it is ``COLOR_GRAY2BGR`` (so the channel order does not matter after).
     """
-    a = np.asarray(rgb)
-    if a.dtype != np.uint8 or a.shape[-1] != 3:
-        raise input_error("gray_replicated", "rgb", f"expected (..., 3) uint8, got {a.shape} {a.dtype}")
-    a32 = a.astype(np.int32)
-    y = (a32[..., 0] * _R2Y + a32[..., 1] * _G2Y + a32[..., 2] * _B2Y + (1 << (_SHIFT - 1))) >> _SHIFT
-    return np.repeat(y.astype(np.uint8)[..., None], 3, axis=-1)
+    y = luma(rgb)
+    return np.repeat(y[..., None], 3, axis=-1)
 
 
 def area_weights(n_in: int, n_out: int) -> np.ndarray:
@@ -76,13 +85,21 @@ def area_resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
     width, height = int(width), int(height)
     if (h, w) == (height, width):
         return a.copy()
+    if h % height == 0 and w % width == 0 and a.dtype == np.uint8:  # integer factors: exact box sums
+        fy, fx = h // height, w // width
+        acc = np.zeros((height, width) + a.shape[2:], np.uint32)
+        for i in range(fy):  # strided slices: a few passes over the image, no float temporaries
+            for j in range(fx):
+                acc += a[i::fy, j::fx]
+        n = fy * fx
+        if n == 4 and fy == 2:  # OpenCV's 2x2 path: (sum + 2) >> 2, ties up
+            return ((acc + 2) >> 2).astype(np.uint8)
+        return np.rint(acc / n).astype(np.uint8)  # its other paths: ties to even
     x = a.astype(np.float64)
     half_up = False
     if h % height == 0 and w % width == 0:  # integer factors: the exact box mean
         fy, fx = h // height, w // width
         out = x.reshape((height, fy, width, fx) + a.shape[2:]).mean(axis=(1, 3))
-        # OpenCV's 2x2 path rounds (sum + 2) >> 2, half up; its other paths round half to even
-        half_up = fy == 2 and fx == 2
     else:
         wy, wx = area_weights(h, height), area_weights(w, width)
         out = np.tensordot(wy, x, axes=(1, 0))  # rows, then columns
