@@ -363,6 +363,9 @@ def check_ray(workers: int | None, address: str | None, timeout_s: float = 3.0) 
 #: 320x240 cameras, 142 frames a demo): 34.8 MB per demo for dataset.zarr (Blosc) + lerobot/ (H.264),
 #: 1.6 B a pixel together; Blosc's share is most of it. JPEG XL and raw HDF5 images are bounds.
 IMAGE_BYTES_PER_PIXEL = {"dp-zarr": 1.4, "dp-zarr-jpegxl": 0.4, "lerobot": 0.2, "demos.h5": 3.0}
+#: A greyscale camera's bytes against a colour camera's, measured on push-pick-place (4 demos, seed 0):
+#: adding the greyscale body fisheye to the two colour cameras took 30.8 to 34.5 MB per demo (+0.24).
+GRAY_BYTES_SHARE = 0.25
 #: Bytes per written sample per output (poses, actions, joints, float32/64, with metadata).
 LOWDIM_BYTES_PER_SAMPLE = 400
 #: CPU-seconds of rendering per rendered megapixel, measured: 2.44 s per push-pick-place demo of
@@ -390,6 +393,10 @@ def estimate_run(cfg: TaskConfig, num_demos: int, expert: Demo, request=None) ->
     samples = int(num_demos) * per_demo
     images = samples * len(cfg.cameras) if render else 0
     px = float(np.mean([c.width * c.height for c in cfg.cameras])) if render else 0.0
+    # a greyscale camera's three equal channels compress to about a quarter of a colour camera's
+    # bytes (GRAY_BYTES_SHARE)
+    store_px = float(np.mean([c.width * c.height * (GRAY_BYTES_SHARE if c.color == "gray" else 1.0)
+                              for c in cfg.cameras])) if render else 0.0
     holders = []
     if render:
         if "dp-zarr" in fmts:
@@ -398,7 +405,7 @@ def estimate_run(cfg: TaskConfig, num_demos: int, expert: Demo, request=None) ->
             holders.append("lerobot")
         if cfg.output.h5_images or not fmts:
             holders.append("demos.h5")
-    nbytes = images * px * sum(IMAGE_BYTES_PER_PIXEL[h] for h in holders)
+    nbytes = images * store_px * sum(IMAGE_BYTES_PER_PIXEL[h] for h in holders)
     nbytes += samples * LOWDIM_BYTES_PER_SAMPLE * (1 + len(fmts))
     seconds = images * px / 1e6 * RENDER_S_PER_MEGAPIXEL + num_demos * PLAIN_S_PER_DEMO
     return {"demos": int(num_demos), "samples": samples, "images": int(images), "bytes": int(nbytes),
