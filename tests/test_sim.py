@@ -279,6 +279,7 @@ def test_twin_scene_of_the_examples():
     # Without a robot: the procedural gripper's openings.
     d = _plain_config("write-a")
     del d["robot"]
+    d["cameras"] = [c for c in d["cameras"] if c.get("mount") != "link"]  # those need the robot
     from fte.config import config_from_dict
 
     g = twin_scene(config_from_dict(d)).gripper

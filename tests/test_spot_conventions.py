@@ -250,9 +250,8 @@ def test_images_are_bgr_in_the_zarr_and_demos_h5_and_rgb_in_lerobot(spot_run):
         np.testing.assert_array_equal(f["data/demo_0/obs/images_0"][()], zf[:n0])
     meta = json.loads((spot_run / "lerobot" / "meta" / "fte.json").read_text())
     assert meta["channel_order"] == "rgb"
-    video = next((spot_run / "lerobot" / "videos").glob("observation.images.*_0*/chunk-000/file-000.mp4"), None)
-    if video is None:
-        video = sorted((spot_run / "lerobot" / "videos").glob("*/chunk-000/file-000.mp4"))[0]
+    cam0 = meta["cameras"][meta["camera_keys"].index("images_0")]  # the camera stored as images_0
+    video = spot_run / "lerobot" / "videos" / f"observation.images.{cam0}" / "chunk-000" / "file-000.mp4"
     with av.open(str(video)) as c:
         frames = np.stack([fr.to_ndarray(format="rgb24") for fr in c.decode(video=0)])[:n0]
 
