@@ -3,7 +3,9 @@
     python benchmarks/bench_spot_fork.py FORK_DIR [--python VENV_PYTHON] [--out DIR] [--demos N]
 
 ``FORK_DIR`` is a checkout of https://github.com/MnAkash/diffusion_policy (the paper's fork; it is
-run from there, never copied). Their code runs in its own virtual environment (``--python``,
+run from there, never copied; measured at commit 5de411440519fd96dc52d4ce21a2c164a7336458). From a
+bare mirror whose ``git archive`` stops on an absent large blob (a texture of their kitchen env),
+write the files one by one: ``git -C MIRROR ls-tree -r HEAD`` and ``git cat-file blob`` each. Their code runs in its own virtual environment (``--python``,
 default ``/tmp/dp-venv/bin/python``), made once with (versions as measured on this machine;
 Python 3.11, CPU; see ``requirements-spot-fork.txt``)::
 
