@@ -163,6 +163,13 @@ def spot_run(tmp_path_factory):
     task = write_example("push-pick-place", root / "ex", scene_assets=False)
     cfg = yaml.safe_load(task.read_text())
     cfg["output"]["h5_images"] = True
+    # Rendered at the stored 320x240 directly (intrinsics scaled): the sensor-size render and its
+    # area resize are tests/test_fisheye.py's; here it would cost 4x the pixels.
+    for cam in cfg["cameras"]:
+        if cam.get("sensor"):
+            f = cam["width"] / cam["sensor"]["width"]
+            cam["intrinsics"] = [v * f for v in cam["intrinsics"]]
+            del cam["sensor"]
     task.write_text(yaml.safe_dump(cfg, sort_keys=False))
     out = root / "out"
     assert main(["synth", str(task), "--out", str(out), "--num-demos", "2", "--no-plots", "--no-report",
