@@ -93,9 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--renderer", choices=["auto", "cpu", "gsplat"], help="image renderer (default: the config's)")
     s.add_argument("--format", dest="formats", action="append", default=[], choices=["dp-zarr", "lerobot"],
                    help="also write this dataset (repeatable); demos.h5 is always written")
-    s.add_argument("--method", choices=["fte", "fte-oa", "planner", "trajopt"],
+    s.add_argument("--method", choices=["fte", "fte-oa", "planner", "mplib", "trajopt"],
                    help="synthesis method (default: fte-oa with a scene and avoid.enabled, else fte); "
-                        "planner and trajopt are the baselines")
+                        "planner, mplib and trajopt are the baselines (mplib: joint space, needs the task's robot)")
     s.add_argument("--planner-obstacles", action="store_true", help="the planner plans against the density field")
     s.add_argument("--compare-oa", action="store_true",
                    help="also run with avoidance switched the other way and report both in metrics.json")
@@ -124,8 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--out", required=True, type=_out_path, metavar="DIR", help="output directory")
     bn.add_argument("--num-demos", type=int, metavar="N", help="demos per method (default: the config's, 256)")
     bn.add_argument("--seed", type=int, metavar="S", help="run seed (default: the config's, 0)")
-    bn.add_argument("--methods", nargs="+", choices=["fte", "fte-oa", "planner", "trajopt"],
-                    default=["fte", "fte-oa", "trajopt", "planner"], help="methods to run")
+    bn.add_argument("--methods", nargs="+", choices=["fte", "fte-oa", "planner", "mplib", "trajopt"],
+                    default=["fte", "fte-oa", "trajopt", "planner", "mplib"],
+                    help="methods to run (mplib: when the task has a robot)")
     bn.add_argument("--planner-obstacles", action="store_true", help="the planner plans against the density field")
     bn.add_argument("--no-plots", action="store_true", help="skip the figures")
     bn.add_argument("--quiet", action="store_true", help="no progress output")

@@ -24,6 +24,7 @@ from typing import Literal
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from .baselines.mplib import MplibOptions
 from .baselines.planner import PlannerOptions
 from .baselines.trajopt import TrajOptOptions
 from .errors import FteError
@@ -237,6 +238,7 @@ class TaskConfig(_Model):
     render: RenderConfig = RenderConfig()
     output: OutputConfig = OutputConfig()
     planner: PlannerOptions = PlannerOptions()
+    mplib: MplibOptions = MplibOptions()
     trajopt: TrajOptOptions = TrajOptOptions()
     #: The robot (:class:`~fte.robot.RobotOptions`; ``urdf`` relative to this file), or a packaged
     #: one by name (``robot: spot_arm``, or ``{preset: spot_arm, base: ...}`` to replace fields).

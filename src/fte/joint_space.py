@@ -51,7 +51,7 @@ from .robot import (
 )
 from .robot.ik import arm_q_of_demo
 
-__all__ = ["JointCheck", "JointSpaceResult", "start_configuration", "check_expert", "check_batch",
+__all__ = ["JointCheck", "JointSpaceResult", "start_configuration", "check_expert", "check_batch", "planned_joints",
            "joint_space", "arm_obstacle_field", "arm_collisions_as_drawn", "ARM_COLLISION"]
 
 #: The rejection reason of a demo whose arm collides (besides :data:`fte.robot.REASONS`).
@@ -185,7 +185,9 @@ def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: Ta
     default: built here from ``scene`` with ``robot.options.collision_margin_m``).
     """
     b = res.batch
-    ik = solve_ik(robot, b.pos, b.quat_xyzw, q0, b.gripper)
+    ik = planned_joints(robot, b)
+    if ik is None:
+        ik = solve_ik(robot, b.pos, b.quat_xyzw, q0, b.gripper)
     feas = check_feasibility(robot, ik, b.t)
     arm = None
     rejected = ~feas.feasible
@@ -199,6 +201,27 @@ def check_batch(robot: Robot, points, res: SynthResult, q0: np.ndarray, plan: Ta
         if reject_arm_collisions:
             rejected = rejected | arm.collided
     return JointCheck(ik=ik, feasibility=feas, arm=arm, rejected=rejected)
+
+
+def planned_joints(robot: Robot, batch: SynthBatch) -> IKResult | None:
+    """The joints a joint-space method planned (``--method mplib``), as an :class:`IKResult`, or
+    None when the batch carries none (then IK solves them).
+
+    A method that plans joints puts them in ``extras["arm_q"]`` (N, T, n + G) with
+    ``extras["plan_ok"]`` (N,); the poses are their forward kinematics, so the tool errors are 0.
+    A demo whose planning failed (``plan_ok`` False) counts as IK failure at every sample: the
+    robot has no collision-free joint path for it, and the stage redraws it.
+    """
+    ex = batch.extras
+    if "arm_q" not in ex or "plan_ok" not in ex:
+        return None
+    q = np.ascontiguousarray(np.asarray(ex["arm_q"], dtype=np.float64)[..., :robot.n])
+    if q.shape != batch.pos.shape[:2] + (robot.n,):
+        raise FteError(f"batch.extras['arm_q']: expected {batch.pos.shape[:2] + (robot.n,)} arm joints, got {q.shape}")
+    ok = np.broadcast_to(np.asarray(ex["plan_ok"], dtype=bool)[:, None], q.shape[:2]).copy()
+    zero = np.zeros(q.shape[:2])
+    return IKResult(q=q, success=ok, pos_err_m=zero, rot_err_rad=zero.copy(), iterations=np.zeros(q.shape[:2], np.int32),
+                    joint_names=tuple(robot.arm_joints))
 
 
 def arm_collisions_as_drawn(robot: Robot, model, plan: TaskPlan, res: SynthResult, expert, scene):

@@ -1,7 +1,9 @@
 """Every synthesis method behind one call, on the same perturbation samples.
 
 ``fte`` (DMP retargeting), ``fte-oa`` (with the density coupling), ``planner`` (RoboSplat-style
-keyframes + RRT-Connect; ``planner_obstacles`` plans against the density field) and ``trajopt``
+keyframes + RRT-Connect; ``planner_obstacles`` plans against the density field), ``mplib`` (the
+paper's MPLib baseline: keyframes solved to joints, joint-space RRT-Connect against the robot's
+collision meshes and the physics twin's shapes; needs the task's robot) and ``trajopt``
 (1001 DEMOS-style demo-anchored optimisation, with its collision term when the task has a
 scene). All draw the same perturbations and goals for demo ``i`` (see :mod:`fte.motion.perturb`),
 return the same :class:`SynthResult`, and are timed the same way: the wall time covers
@@ -22,12 +24,12 @@ from .motion.perturb import (
     sample_perturbations,
 )
 from .motion.skill import SkillModel, SynthBatch, collision_extras, concat_batches
-from .plan import TaskPlan, avoid_context
+from .plan import TaskPlan, avoid_context, segment_obstacles
 
 __all__ = ["METHODS", "SynthResult", "synthesize", "synthesize_method"]
 
 #: Method names accepted by ``fte synth --method`` and ``fte bench``.
-METHODS = ("fte", "fte-oa", "planner", "trajopt")
+METHODS = ("fte", "fte-oa", "planner", "mplib", "trajopt")
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +133,8 @@ def synthesize_method(
     """
     if method not in METHODS:
         raise FteError(f"method: unknown {method!r}; expected one of {', '.join(METHODS)}")
+    if method == "mplib" and plan.joint_world is None:
+        raise FteError(f"{plan.name}: method 'mplib' plans the robot's joints; the task has no 'robot' section")
     if scene is None and (method == "fte-oa" or (method == "planner" and planner_obstacles)):
         raise FteError(f"{plan.name}: method {method!r}{' with obstacles' if planner_obstacles else ''} needs a scene "
                        "(the task has no 'scene' section)")
@@ -155,6 +159,14 @@ def synthesize_method(
             parts.append(model.rollout(goals.take(sl), avoid=av, measure=False))
             if progress is not None:
                 progress(sl.stop, n)
+    elif method == "mplib":
+        from .baselines.mplib import synthesize_mplib
+
+        world = plan.joint_world(scene, model.demo)
+        opts = plan.mplib if plan.mplib.seed is not None else replace(plan.mplib, seed=seed)
+        active = segment_obstacles(plan, model, world.body_names)[0] if world.body_names else None
+        parts.append(synthesize_mplib(model, goals, world, object_poses=poses, active=active, avoid=ctx,
+                                      options=opts, indices=pb.index, progress=progress, measure=False))
     elif method == "planner":
         from .baselines.planner import synthesize_planner
 

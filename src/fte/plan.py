@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .baselines.mplib import MplibOptions
 from .baselines.planner import PlannerOptions
 from .baselines.trajopt import TrajOptOptions
 from .metrics.task import SuccessPredicate, TaskCheckOptions
@@ -83,6 +84,12 @@ class TaskPlan:
         The writing metric (``writing_error`` predicates, the pen-on-board check).
     gripper_open_m, gripper_closed_m : float
         The gripper's opening at gripper value 0 and 1, m.
+    mplib : MplibOptions
+        The joint-space planner baseline's options.
+    joint_world : callable or None
+        ``joint_world(scene, expert) -> fte.baselines.mplib.JointWorld``: the robot's collision
+        model among the task's obstacles (the physics twin's shapes), for ``--method mplib``;
+        None without a robot.
     """
 
     name: str = "task"
@@ -103,6 +110,8 @@ class TaskPlan:
     writing: object = None
     gripper_open_m: float = 0.08
     gripper_closed_m: float = 0.012
+    mplib: MplibOptions = field(default_factory=MplibOptions)
+    joint_world: object = None
 
     def segment(self, k: int) -> SegmentPlan | None:
         """Segment ``k``'s plan (None past the listed segments)."""

@@ -14,7 +14,7 @@ from ..motion.perturb import PerturbSpec
 from ..plan import SegmentPlan, TaskPlan
 from ..scene.shapes import shape_of
 
-__all__ = ["plan_task", "perturb_spec", "wrist_offset", "task_hand"]
+__all__ = ["plan_task", "perturb_spec", "wrist_offset", "task_hand", "joint_world_factory"]
 
 
 def perturb_spec(cfg: TaskConfig) -> PerturbSpec:
@@ -52,6 +52,33 @@ def task_hand(cfg: TaskConfig):
     return hand_body(task_robot(cfg), spacing_m=cfg.robot.hand_spacing_m, inset_m=inset)
 
 
+def joint_world_factory(cfg: TaskConfig):
+    """``make(scene, expert) -> JointWorld`` for ``--method mplib`` (None without a robot).
+
+    The robot is loaded, and its collision world built from the physics twin's shapes
+    (:func:`fte.task.twin.twin_scene`: the objects, the plant's boxes, the table top), on the
+    first call; the last world is kept for the same scene and expert (compared by identity).
+    """
+    if cfg.robot is None:
+        return None
+    last: list = [None, None]
+
+    def make(scene, expert):
+        key = (scene, expert)
+        if last[0] is not None and all(a is b for a, b in zip(last[0], key)):
+            return last[1]
+        from ..baselines.mplib import build_joint_world, start_configuration
+        from .robot import task_robot
+        from .twin import twin_scene
+
+        robot = task_robot(cfg)
+        world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, expert), cfg.mplib)
+        last[:] = [key, world]
+        return world
+
+    return make
+
+
 def plan_task(cfg: TaskConfig) -> TaskPlan:
     """The :class:`~fte.plan.TaskPlan` of a task config.
 
@@ -80,6 +107,8 @@ def plan_task(cfg: TaskConfig) -> TaskPlan:
         manipulated=tuple(nm for nm, oc in cfg.objects.items() if oc.role == "manipulated"),
         avoid=cfg.avoid,
         planner=cfg.planner,
+        mplib=cfg.mplib,
+        joint_world=joint_world_factory(cfg),
         trajopt=trajopt,
         wrist_offset=wrist_offset(cfg),
         num_demos=cfg.synth.num_demos,
