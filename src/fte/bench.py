@@ -115,7 +115,8 @@ def run_bench(
 
         with rep.stage("building the scene"):
             scene = build_task_scene(cfg)
-    run_methods = [m for m in methods if not (m == "fte-oa" and scene is None)]
+    # mplib plans the robot's joints: only for a task with a robot.
+    run_methods = [m for m in methods if not (m == "fte-oa" and scene is None) and not (m == "mplib" and cfg.robot is None)]
     results: dict = {"task": cfg.name, "num_demos": n, "seed": seed, "expert": str(cfg.expert_path),
                      "planner_obstacles": planner_obstacles, "methods": {}}
     # The paper's comparison: every method's obstacle model is the tool point (fte synth's fte-oa
@@ -134,7 +135,10 @@ def run_bench(
         if plan.task_check.enabled:  # as drawn: how often each method's data does the task
             o = task_outcome(plan, model, res)
             per["task_success"], per["valid"] = o.success, o.valid
-        write_outputs(cfg, demo, model, res, OutputPlan(out_dir=out / m, method=m), scene=scene)
+        names = ()
+        if "arm_q" in res.batch.extras:  # mplib: its planned joints, named
+            names = tuple(cfg.robot.arm_joints) + tuple(cfg.robot.gripper_joints)
+        write_outputs(cfg, demo, model, res, OutputPlan(out_dir=out / m, method=m, joint_names=names), scene=scene)
         rep_m = metrics_report(per)
         entry = {"summary": rep_m["summary"], "time_per_demo_s": res.wall_time_s / n,
                  "synthesis_wall_time_s": res.wall_time_s, "demos_h5": str(Path(record_dir or out) / m / "demos.h5")}
