@@ -234,8 +234,9 @@ def test_fte_synth_mplib_cli_writes_planned_joints_and_nothing_next_to_the_urdf(
     urdf_dir = spot_arm_urdf().parent
     before = _snapshot(urdf_dir)
     out = tmp_path / "out"
+    # Straight keyframe-to-keyframe strokes do not write an A (the baseline's point): keep them.
     assert main(["synth", "--example", "write-a", "--method", "mplib", "--num-demos", "2", "--no-render",
-                 "--out", str(out), "--quiet"]) == 0
+                 "--keep-failed", "--out", str(out), "--quiet"]) == 0
     assert _snapshot(urdf_dir) == before
     with h5py.File(out / "demos.h5") as f:
         keys = [k for k in f["data"] if f["data"][k].attrs.get("fte_method", "mplib") == "mplib"]
