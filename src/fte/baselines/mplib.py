@@ -59,12 +59,14 @@ import time
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
+import numba as nb
 import numpy as np
 from pydantic import Field
 
 from ..errors import FteError
 from ..motion.skill import Goals, SkillModel, SynthBatch, collision_extras
 from ..options import options
+from ..robot.kinematics import _chain_args, fk_all
 from ..rotations import fix_quat_signs_batch
 from .planner import _ompl, _query_seed, min_jerk
 
@@ -330,6 +332,73 @@ def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = Mplib
                       q0=np.asarray(q0, np.float64).copy())
 
 
+@nb.njit(cache=True)
+def _broad_phase(parent, placement, jtype, axis, qidx, qs, joint_of, geom_place, r_c, r_h, o_lo, o_hi, half, plane_n,
+                 plane_d, act, self_a, self_b, ov, sv, need):
+    """Bounding-box culling of every state of ``qs`` (S, nq): fills ``ov`` (S, G_r, O) with the
+    active robot-obstacle pairs whose world-aligned boxes overlap (or, for a half-space, whose box
+    reaches it), ``sv`` (S, P_self) with the overlapping self pairs, ``need`` (S,) with either.
+
+    fte's forward kinematics of every joint, serially (a motion has a few dozen states, too few
+    for a parallel kernel's start-up to pay)."""
+    n_s, n_g, n_o = ov.shape
+    fk = np.empty((parent.shape[0], 3, 4))
+    lo = np.empty((n_g, 3))
+    hi = np.empty((n_g, 3))
+    for s in range(n_s):
+        fk_all(parent, placement, jtype, axis, qidx, qs[s], fk)
+        slo = np.full(3, np.inf)
+        shi = np.full(3, -np.inf)
+        for g in range(n_g):
+            j = joint_of[g]
+            for a in range(3):
+                # world placement of the geometry: fk[j] @ geom_place[g]
+                c = fk[j, a, 3]
+                hh = 0.0
+                for b in range(3):
+                    rab = 0.0
+                    for k in range(3):
+                        rab += fk[j, a, k] * geom_place[g, k, b]
+                    c += rab * r_c[g, b]
+                    hh += abs(rab) * r_h[g, b]
+                for k in range(3):
+                    c += fk[j, a, k] * geom_place[g, k, 3]
+                lo[g, a] = c - hh
+                hi[g, a] = c + hh
+                slo[a] = min(slo[a], c - hh)
+                shi[a] = max(shi[a], c + hh)
+        any_ = False
+        for o in range(n_o):
+            if half[o]:
+                for g in range(n_g):
+                    if not act[g, o]:
+                        continue
+                    cn = 0.0
+                    hn = 0.0
+                    for a in range(3):
+                        cn += plane_n[o, a] * 0.5 * (lo[g, a] + hi[g, a])
+                        hn += abs(plane_n[o, a]) * 0.5 * (hi[g, a] - lo[g, a])
+                    if cn - hn <= plane_d[o]:
+                        ov[s, g, o] = True
+                        any_ = True
+                continue
+            if (slo[0] > o_hi[o, 0] or shi[0] < o_lo[o, 0] or slo[1] > o_hi[o, 1] or shi[1] < o_lo[o, 1]
+                    or slo[2] > o_hi[o, 2] or shi[2] < o_lo[o, 2]):
+                continue
+            for g in range(n_g):
+                if act[g, o] and not (lo[g, 0] > o_hi[o, 0] or hi[g, 0] < o_lo[o, 0] or lo[g, 1] > o_hi[o, 1]
+                                      or hi[g, 1] < o_lo[o, 1] or lo[g, 2] > o_hi[o, 2] or hi[g, 2] < o_lo[o, 2]):
+                    ov[s, g, o] = True
+                    any_ = True
+        for p in range(self_a.shape[0]):
+            a_, b_ = self_a[p], self_b[p]
+            if not (lo[a_, 0] > hi[b_, 0] or hi[a_, 0] < lo[b_, 0] or lo[a_, 1] > hi[b_, 1] or hi[a_, 1] < lo[b_, 1]
+                    or lo[a_, 2] > hi[b_, 2] or hi[a_, 2] < lo[b_, 2]):
+                sv[s, p] = True
+                any_ = True
+        need[s] = any_
+
+
 def _local_box(geometry) -> tuple[np.ndarray, np.ndarray]:
     """Centre and half extents (3,) of a coal geometry's bounding box in its own frame."""
     geometry.computeLocalAABB()
@@ -355,11 +424,13 @@ class _Checker:
         self.gdata = pin.GeometryData(world.geom)
         self.base_from_task = np.linalg.inv(world.robot.task_from_base)
         self.grip = 0.0
+        self.q_full = world.robot.full_q(world.q0, 0.0)
+        self.arm_qidx = world.robot.arm_qidx
         self.checks = 0
         objs = world.geom.geometryObjects
         rb = [_local_box(objs[i].geometry) for i in range(world.n_robot)]
-        joint_of = np.array([objs[i].parentJoint for i in range(world.n_robot)], np.int64)
-        self.joints, self.joint_slot = np.unique(joint_of, return_inverse=True)
+        self.joint_of = np.array([objs[i].parentJoint for i in range(world.n_robot)], np.int64)
+        self.chain = _chain_args(world.robot)
         self.geom_place = np.array([objs[i].placement.homogeneous for i in range(world.n_robot)])
         self.r_c = np.array([c for c, _ in rb])
         self.r_h = np.array([h for _, h in rb])
@@ -405,6 +476,9 @@ class _Checker:
                 self.o_lo[j], self.o_hi[j] = c - h, c + h
         self.act = np.asarray(active_groups, bool)[self.group_of][None, :] & self.table_ok
         self.grip = float(gripper)
+        # The full configuration's other joints (gripper at the segment's value), once per scene.
+        self.q_full = w.robot.full_q(w.q0, self.grip)
+        self.arm_qidx = w.robot.arm_qidx
 
     def first_hit(self, qs: np.ndarray) -> int:
         """Index of the first of the arm configurations ``qs`` (S, n) that collides, or -1.
@@ -416,28 +490,14 @@ class _Checker:
         model, data = w.robot.model, self.data
         qs = np.asarray(qs, dtype=np.float64).reshape(-1, w.robot.n)
         self.checks += len(qs)
-        qf = w.robot.full_q(qs, np.full(len(qs), self.grip))
-        # pinocchio's forward kinematics per state (a parallel kernel costs more than it saves
-        # on a handful of states).
-        lp = np.empty((len(qs), len(self.joints), 4, 4))
-        for s in range(len(qs)):
-            pin.forwardKinematics(model, data, qf[s])
-            for j, jid in enumerate(self.joints):
-                lp[s, j] = data.oMi[int(jid)].homogeneous
-        m = lp[:, self.joint_slot] @ self.geom_place
-        rot, tr = m[..., :3, :3], m[..., :3, 3]
-        c = np.einsum("sgij,gj->sgi", rot, self.r_c) + tr
-        h = np.einsum("sgij,gj->sgi", np.abs(rot), self.r_h)
-        lo, hi = c - h, c + h
-        # Obstacle pairs: box overlap, or the box reaching the half-space (n . x <= d).
-        ov = np.all((lo[:, :, None] <= self.o_hi[None, None]) & (hi[:, :, None] >= self.o_lo[None, None]), axis=3)
-        if self.half.any():
-            pn, pd = self.plane_n[self.half], self.plane_d[self.half]
-            ov[:, :, self.half] = (c @ pn.T) - (h @ np.abs(pn).T) <= pd
-        ov &= self.act[None]
-        a, b = self.self_a, self.self_b
-        sv = np.all((lo[:, a] <= hi[:, b]) & (hi[:, a] >= lo[:, b]), axis=2)  # (S, P_self)
-        need = ov.any(axis=(1, 2)) | sv.any(axis=1)
+        qf = np.repeat(self.q_full[None], len(qs), axis=0)
+        qf[:, self.arm_qidx] = qs
+        ns = len(qs)
+        ov = np.zeros((ns, w.n_robot, len(self.half)), bool)
+        sv = np.zeros((ns, len(self.self_a)), bool)
+        need = np.zeros(ns, bool)
+        _broad_phase(*self.chain, qf, self.joint_of, self.geom_place, self.r_c, self.r_h, self.o_lo, self.o_hi,
+                     self.half, self.plane_n, self.plane_d, self.act, self.self_a, self.self_b, ov, sv, need)
         for s in np.flatnonzero(need):
             pin.updateGeometryPlacements(w.robot.model, self.data, w.geom, self.gdata, qf[s])
             for p in self.pair_id[ov[s]]:
