@@ -199,6 +199,8 @@ def run_synth(cfg: TaskConfig | str | Path, out_dir: str | Path, request: SynthR
         cfg = load_config(cfg)
     if cfg.scene is None and (rq.compare_oa or rq.avoid):
         raise FteError(f"{cfg.name}: obstacle avoidance needs a scene (the config has no 'scene' section)")
+    if rq.method == "mplib" and cfg.robot is None:
+        raise FteError(f"{cfg.name}: --method mplib plans the robot's joints; the task has no 'robot' section")
     if rq.method not in (None, "fte", "fte-oa") and rq.compare_oa:
         raise FteError(f"compare_oa compares fte with and without avoidance; it does not apply to method {rq.method}")
     do_render = bool(cfg.render.enabled if rq.render is None else rq.render)

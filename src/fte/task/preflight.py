@@ -296,7 +296,7 @@ def synth_features(cfg: TaskConfig, request, bench_methods=()) -> dict[str, str]
     ``bench_methods``, writes demos.h5 files only: just the planner's)."""
     feats: dict[str, str] = {}
     if bench_methods:
-        return {"planner": "fte bench's planner"} if "planner" in bench_methods else {}
+        return {"planner": "fte bench's planner"} if {"planner", "mplib"} & set(bench_methods) else {}
     fmts = list(cfg.output.formats) + list(getattr(request, "formats", ()) or ())
     for f in fmts:
         if f in ("dp-zarr", "lerobot"):
@@ -310,8 +310,8 @@ def synth_features(cfg: TaskConfig, request, bench_methods=()) -> dict[str, str]
         feats["gsplat"] = "--renderer gsplat" if getattr(request, "renderer", None) else "render.renderer gsplat"
     if getattr(request, "workers", None) or getattr(request, "ray_address", None):
         feats["ray"] = "--workers" if getattr(request, "workers", None) else "--ray-address"
-    if getattr(request, "method", None) == "planner" or "planner" in bench_methods:
-        feats["planner"] = "the planner baseline (--method planner)"
+    if getattr(request, "method", None) in ("planner", "mplib"):
+        feats["planner"] = f"the {request.method} baseline (--method {request.method})"
     if cfg.task_check.enabled and cfg.task_check.twin == "on":  # auto runs without it and says so
         feats["sim"] = "task_check.twin: on (the physics twin)"
     return feats
