@@ -104,6 +104,9 @@ def main(argv=None) -> int:
     ap.add_argument("--example", default="sweep")
     ap.add_argument("--num-demos", type=int, default=4)
     ap.add_argument("--resolution", type=float, default=0.01, help="MPLib's point-cloud octree resolution, m")
+    ap.add_argument("--random-problems", type=int, default=0,
+                    help="also this many random problems in demo 0's scene (every object an obstacle): "
+                         "collision-free start and goal configurations whose straight line collides")
     a = ap.parse_args(argv)
 
     from fte.baselines.mplib import MplibOptions, _Checker, _plan_demo, build_joint_world, start_configuration
@@ -160,6 +163,33 @@ def main(argv=None) -> int:
             goals.append(np.append(qk[i, k + 1], g))
             points.append(pts)
             offsets.append(offsets[-1] + len(pts))
+    rng = np.random.default_rng(1)
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
+    poses = {nm: v[0] for nm, v in res.object_poses.items()}
+    act = np.ones(len(world.groups), bool)
+    chk.set_scene(poses, act, 0.0)
+    pts = _surface_points(world, chk, 0.01)
+    made = 0
+    while made < a.random_problems:
+        # Near the task's configurations (random configurations of the whole range are mostly
+        # far from the scene): the keyframes, perturbed by up to 1 rad per joint.
+        base = qk.reshape(-1, robot.n)[rng.integers(qk.shape[0] * qk.shape[1], size=2)]
+        s, g = np.clip(base + rng.uniform(-1, 1, (2, robot.n)), lo, hi)
+        if chk.collides(s) or chk.collides(g) or chk.motion_ok(s, g, opts.check_resolution_rad):
+            continue
+        t0 = time.perf_counter()
+        paths, why = _plan_demo(ob, og, ou, world, chk, np.stack([s, g]), np.ones(2, bool), 10_000 + made, poses,
+                                act[None], np.zeros(1), opts)
+        ours_t.append(time.perf_counter() - t0)
+        ours_ok.append(why[0] == 0)
+        ours_len.append(float(np.linalg.norm(np.diff(paths[0], axis=0), axis=1).sum()) if why[0] == 0 else np.nan)
+        gj = robot.gripper_joint_value(0.0)
+        starts.append(np.append(s, gj))
+        goals.append(np.append(g, gj))
+        points.append(pts)
+        offsets.append(offsets[-1] + len(pts))
+        made += 1
     # MPLib on a copy of the robot (its SRDF is generated next to the URDF it is given).
     urdf_dir = spot_arm_urdf().parent
     before = {str(p.relative_to(urdf_dir)): p.stat().st_mtime_ns for p in urdf_dir.rglob("*")}
@@ -181,17 +211,32 @@ def main(argv=None) -> int:
     assert after == before, "a file changed next to the shipped URDF"
     srdf = sorted(p.name for p in copy.glob("*.srdf"))
     ours_ok, ours_len, ours_t = np.array(ours_ok), np.array(ours_len), np.array(ours_t)
-    both = ours_ok & m["ok"]
-    print(f"{a.example}: {len(ours_ok)} problems ({a.num_demos} demos x {k_n} segments); "
-          f"MPLib's SRDF went to the copy ({srdf}); the shipped URDF folder is unchanged")
-    print("| | fte mplib (OMPL + coal) | MPLib 0.2.1 | ratio fte / MPLib |")
-    print("|---|---|---|---|")
-    print(f"| success | {ours_ok.mean():.1%} | {m['ok'].mean():.1%} | {ours_ok.mean() / max(m['ok'].mean(), 1e-9):.2f} |")
-    lo, lm = np.median(ours_len[both]), np.median(m["length"][both])
-    print(f"| path length, median over problems both solved (rad) | {lo:.3f} | {lm:.3f} | {lo / lm:.2f} |")
-    to, tm = np.median(ours_t), np.median(m["time"])
-    print(f"| planning time, median (s) | {to:.3f} | {tm:.3f} | {to / tm:.2f} |")
-    print(f"per-problem length ratio, median: {np.median(ours_len[both] / m['length'][both]):.2f}")
+    straight = np.array([np.linalg.norm(g[:6] - s[:6]) for s, g in zip(starts, goals)])
+    print(f"{a.example}: {len(ours_ok)} problems ({a.num_demos} demos x {k_n} segments, "
+          f"{a.random_problems} random ones); MPLib's SRDF went to the copy ({srdf}); the shipped URDF folder "
+          "is unchanged")
+    n_key = a.num_demos * k_n
+    sets = [("keyframe problems", slice(0, n_key))]
+    if a.random_problems:
+        sets.append(("random problems (straight line collides)", slice(n_key, None)))
+    for label, sl in sets:
+        ok_f, ok_m = ours_ok[sl], m["ok"][sl]
+        both = ok_f & ok_m
+        lf, lm, st = ours_len[sl][both], m["length"][sl][both], straight[sl][both]
+        print(f"\n{label}: {len(ok_f)}")
+        print("| | fte mplib (OMPL + coal) | MPLib 0.2.1 | ratio fte / MPLib |")
+        print("|---|---|---|---|")
+        print(f"| success | {ok_f.mean():.1%} | {ok_m.mean():.1%} | {ok_f.mean() / max(ok_m.mean(), 1e-9):.2f} |")
+        if both.any():
+            print(f"| joint path length, median over problems both solved (rad) | {np.median(lf):.3f} | "
+                  f"{np.median(lm):.3f} | {np.median(lf) / np.median(lm):.2f} |")
+        to, tm = np.median(ours_t[sl]), np.median(m["time"][sl])
+        print(f"| planning time, median (s) | {to:.3f} | {tm:.3f} | {to / tm:.2f} |")
+        if both.any():
+            r = lf / lm
+            print(f"per-problem length ratio: median {np.median(r):.3f}, range {r.min():.3f} .. {r.max():.3f}; "
+                  f"paths > 1 % longer than the straight line: fte {np.mean(lf > 1.01 * st):.0%}, "
+                  f"MPLib {np.mean(lm > 1.01 * st):.0%}")
     return 0
 
 
