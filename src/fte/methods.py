@@ -16,6 +16,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from .errors import FteError
 from .motion.perturb import (
     PerturbationBatch,
@@ -51,6 +53,45 @@ class SynthResult:
     perturbations: PerturbationBatch
     object_poses: dict
     wall_time_s: float
+
+
+def held_objects(plan: TaskPlan, model: SkillModel) -> tuple:
+    """The objects the expert holds in each segment, as ``(k, name, tool_from_object (4, 4))``.
+
+    From the expert's own object motion (:func:`fte.motion.attach.object_motion`, the task's
+    semantics): an object carried through most of segment ``k``, at its pose relative to the tool
+    in the middle of the segment. A retargeted grasp keyframe moves with its object, so the
+    relative pose of a synthesized grasp is the expert's (the ``mplib`` baseline's attached
+    objects).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .motion.attach import gripper_threshold, object_motion, object_roles
+
+    if not plan.manipulated:
+        return ()
+    d = model.demo
+    opts = plan.task_check.attach
+    thr = gripper_threshold(d.gripper, opts.gripper_threshold)
+    attach = tuple(s.attach for s in plan.segments)
+    b = np.asarray(model.bounds) - model.bounds[0]
+    roles = object_roles(d.pos, d.quat_xyzw, d.gripper, d.t, b, plan.perturb.object_poses, plan.shapes,
+                         plan.manipulated, attach=attach, options=opts, threshold=thr)
+    mo = object_motion(d.pos[None], d.quat_xyzw[None], d.gripper[None], d.t, b, plan.perturb.object_poses,
+                       plan.shapes, plan.manipulated, push=roles, attach=attach, options=opts, threshold=thr)
+    out = []
+    for k in range(model.n_segments):
+        lo, hi = int(b[k]), int(b[k + 1])
+        for nm in plan.manipulated:
+            held = mo.carried[nm][0, lo:hi + 1]
+            if hi <= lo or held.mean() <= 0.5:
+                continue
+            i = lo + int(np.flatnonzero(held)[len(np.flatnonzero(held)) // 2])
+            tool = np.eye(4)
+            tool[:3, :3] = Rotation.from_quat(d.quat_xyzw[i]).as_matrix()
+            tool[:3, 3] = d.pos[i]
+            out.append((k, nm, np.linalg.inv(tool) @ mo.poses[nm][0, i]))
+    return tuple(out)
 
 
 def synthesize(
@@ -162,7 +203,7 @@ def synthesize_method(
     elif method == "mplib":
         from .baselines.mplib import synthesize_mplib
 
-        world = plan.joint_world(scene, model.demo)
+        world = plan.joint_world(scene, model.demo, held_objects(plan, model))
         opts = plan.mplib if plan.mplib.seed is not None else replace(plan.mplib, seed=seed)
         active = segment_obstacles(plan, model, world.body_names)[0] if world.body_names else None
         parts.append(synthesize_mplib(model, goals, world, object_poses=poses, active=active, avoid=ctx,

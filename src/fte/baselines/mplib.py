@@ -81,6 +81,7 @@ FAILURES = {FAIL_IK: "keyframe out of IK's reach", FAIL_START: "start configurat
 #: Names of the obstacle groups that are not twin bodies.
 PLANT = "__static_boxes__"
 TABLE = "__table__"
+HELD_TABLE = "__table_for_held_objects__"
 
 
 @options
@@ -115,6 +116,9 @@ class MplibOptions:
     table_free_links : tuple of str
         Links not checked against the table top (the tool touches the table with them in the
         examples' contact phases).
+    held_table_tol_m : float
+        A held object may dip this far into the table top (it slides on it in the sweep), m: the
+        task check's support tolerance.
     seed : int or None
         OMPL's seed (per query, derived from ``(seed, demo index, segment)``); None: the run's.
     """
@@ -130,6 +134,7 @@ class MplibOptions:
     self_collision: bool = True
     self_collision_samples: Annotated[int, Field(ge=0, le=1_000_000)] = 3000
     table_free_links: tuple[str, ...] = ("arm_link_wr1", "arm_link_fngr")
+    held_table_tol_m: Annotated[float, Field(ge=0, le=0.05)] = 0.003
     seed: int | None = None
 
 
@@ -196,6 +201,9 @@ class JointWorld:
         Per pair: the other geometry (an obstacle, or the second robot geometry of a self pair).
     table_ok : (P,) bool
         Pairs with the table that are checked (the others are never active).
+    held : (n_robot,) int
+        Per robot geometry: -1 for the robot's links, else the segment in which it is a held
+        object's piece (active only then).
     q0 : (n,) float64
         The start configuration of every demo (rad).
     """
@@ -211,12 +219,13 @@ class JointWorld:
     pair_link: np.ndarray
     pair_other: np.ndarray
     table_ok: np.ndarray
+    held: np.ndarray
     q0: np.ndarray
 
     @property
     def body_names(self) -> tuple[str, ...]:
         """The twin bodies (the groups a caller activates per segment)."""
-        return tuple(g for g in self.groups if g not in (PLANT, TABLE))
+        return tuple(g for g in self.groups if g not in (PLANT, TABLE, HELD_TABLE))
 
 
 @functools.lru_cache(maxsize=4)
@@ -268,7 +277,8 @@ def start_configuration(robot, expert) -> np.ndarray:
     return ik_first_pose(robot, expert.pos[:1], expert.quat_xyzw[:1]).q[0, 0]
 
 
-def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = MplibOptions()) -> JointWorld:
+def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = MplibOptions(),
+                      attachments: tuple = ()) -> JointWorld:
     """The collision world of a robot in a twin scene.
 
     Parameters
@@ -279,12 +289,26 @@ def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = Mplib
     q0 : (n,) float
         Start configuration of every demo, rad.
     options : MplibOptions
+    attachments : tuple of (segment k, body name, tool_from_object (4, 4))
+        Objects held in a segment (MPLib's attached objects): the body's shapes move with the
+        tool in segment ``k`` and are checked against the obstacles, and against the table top
+        lowered by ``options.held_table_tol_m`` (a held object slides on the table in the sweep).
     """
     import coal
     import pinocchio as pin
 
     g = pin.buildGeomFromUrdf(robot.model, str(robot.urdf), pin.COLLISION, package_dirs=list(robot.package_dirs))
+    n_links = g.ngeoms
+    bodies = {b.name: b for b in twin.bodies}
+    held_seg = []
+    for k, name, tool_from_obj in attachments:
+        for shape, m in _body_shapes(coal, bodies[name]):
+            jm = robot.joint_from_tool @ np.asarray(tool_from_obj, np.float64) @ m
+            g.addGeometryObject(pin.GeometryObject(f"held{k}_{name}_{len(held_seg)}", int(robot.tool_joint), 0,
+                                                   _se3(pin, jm), shape))
+            held_seg.append(int(k))
     n_robot = g.ngeoms
+    held = np.concatenate([np.full(n_links, -1), np.asarray(held_seg, np.int64)]).astype(np.int64)
     groups, geom_group, local, nominal = [], [], [], {}
 
     def add(group: str, shape, m: np.ndarray):
@@ -306,17 +330,23 @@ def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = Mplib
     nominal[PLANT] = np.eye(4)
     add(TABLE, coal.Halfspace(np.array([0.0, 0.0, 1.0]), float(twin.table_top_z)), np.eye(4))
     nominal[TABLE] = np.eye(4)
-    link_of = [robot.model.frames[o.parentFrame].name for o in g.geometryObjects[:n_robot]]
+    add(HELD_TABLE, coal.Halfspace(np.array([0.0, 0.0, 1.0]), float(twin.table_top_z - options.held_table_tol_m)),
+        np.eye(4))
+    nominal[HELD_TABLE] = np.eye(4)
+    link_of = [robot.model.frames[o.parentFrame].name for o in g.geometryObjects[:n_links]]
     free = set(options.table_free_links)
     pair_group, pair_link, pair_other, table_ok = [], [], [], []
-    table = groups.index(TABLE)
+    table, held_table = groups.index(TABLE), groups.index(HELD_TABLE)
     for j, gi in enumerate(geom_group):
         for r in range(n_robot):
             g.addCollisionPair(pin.CollisionPair(r, n_robot + j))
             pair_group.append(gi)
             pair_link.append(r)
             pair_other.append(n_robot + j)
-            table_ok.append(gi != table or link_of[r] not in free)
+            if held[r] >= 0:  # a held object: against the lowered table, not the table
+                table_ok.append(gi != table)
+            else:
+                table_ok.append(gi != held_table and (gi != table or link_of[r] not in free))
     if options.self_collision:
         for a, b in _self_pairs(robot, int(options.self_collision_samples)):
             g.addCollisionPair(pin.CollisionPair(a, b))
@@ -328,7 +358,7 @@ def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = Mplib
                       geom_group=np.asarray(geom_group, np.int64), local=np.asarray(local).reshape(-1, 4, 4),
                       nominal=nominal, pair_group=np.asarray(pair_group, np.int64),
                       pair_link=np.asarray(pair_link, np.int64), pair_other=np.asarray(pair_other, np.int64),
-                      table_ok=np.asarray(table_ok, bool),
+                      table_ok=np.asarray(table_ok, bool), held=held,
                       q0=np.asarray(q0, np.float64).copy())
 
 
@@ -457,7 +487,7 @@ class _Checker:
         self.self_b = world.pair_other[~obs]
         self.act = np.zeros((world.n_robot, g_obs), bool)
 
-    def set_scene(self, poses: dict, active_groups: np.ndarray, gripper: float) -> None:
+    def set_scene(self, poses: dict, active_groups: np.ndarray, gripper: float, segment: int = -1) -> None:
         """Object poses of one demo (name -> (4, 4) task frame), the active groups (bool per
         ``world.groups``) and the gripper value of the segment."""
         w, pin = self.w, self.pin
@@ -475,6 +505,7 @@ class _Checker:
                 h = np.abs(m[:3, :3]) @ self.o_h[j]
                 self.o_lo[j], self.o_hi[j] = c - h, c + h
         self.act = np.asarray(active_groups, bool)[self.group_of][None, :] & self.table_ok
+        self.act &= ((w.held < 0) | (w.held == segment))[:, None]
         self.grip = float(gripper)
         # The full configuration's other joints (gripper at the segment's value), once per scene.
         self.q_full = w.robot.full_q(w.q0, self.grip)
@@ -572,7 +603,7 @@ def _plan_demo(ob, og, ou, world: JointWorld, chk: _Checker, qk: np.ndarray, ok_
         for k in range(qk.shape[0] - 1):
             a, z = qk[k], qk[k + 1]
             straight = np.stack([a, z])
-            chk.set_scene(poses, active[k], seg_grip[k])
+            chk.set_scene(poses, active[k], seg_grip[k], k)
             why[k] = (FAIL_IK if not (ok_k[k] and ok_k[k + 1]) else FAIL_START if chk.collides(a)
                       else FAIL_GOAL if chk.collides(z) else 0)
             if why[k]:

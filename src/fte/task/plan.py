@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
+
 from ..config import TaskConfig
 from ..motion.perturb import PerturbSpec
 from ..plan import SegmentPlan, TaskPlan
@@ -53,27 +55,32 @@ def task_hand(cfg: TaskConfig):
 
 
 def joint_world_factory(cfg: TaskConfig):
-    """``make(scene, expert) -> JointWorld`` for ``--method mplib`` (None without a robot).
+    """``make(scene, expert, attachments=()) -> JointWorld`` for ``--method mplib`` (None without a
+    robot).
 
     The robot is loaded, and its collision world built from the physics twin's shapes
-    (:func:`fte.task.twin.twin_scene`: the objects, the plant's boxes, the table top), on the
-    first call; the last world is kept for the same scene and expert (compared by identity).
+    (:func:`fte.task.twin.twin_scene`: the objects, the plant's boxes, the table top) with the
+    held objects ``attachments`` (see :func:`fte.baselines.mplib.build_joint_world`), on the
+    first call; the last world is kept for the same scene and expert (compared by identity) and
+    attachments.
     """
     if cfg.robot is None:
         return None
-    last: list = [None, None]
+    last: list = [None, None, None]
 
-    def make(scene, expert):
+    def make(scene, expert, attachments=()):
         key = (scene, expert)
-        if last[0] is not None and all(a is b for a, b in zip(last[0], key)):
+        akey = tuple((int(k), nm, np.asarray(m, np.float64).tobytes()) for k, nm, m in attachments)
+        if last[0] is not None and all(a is b for a, b in zip(last[0], key)) and last[2] == akey:
             return last[1]
         from ..baselines.mplib import build_joint_world, start_configuration
         from .robot import task_robot
         from .twin import twin_scene
 
         robot = task_robot(cfg)
-        world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, expert), cfg.mplib)
-        last[:] = [key, world]
+        world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, expert), cfg.mplib,
+                                  attachments=tuple(attachments))
+        last[:] = [key, world, akey]
         return world
 
     return make
