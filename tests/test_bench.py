@@ -21,7 +21,7 @@ def bench_run(tmp_path_factory):
 
 def test_bench_writes_every_method(bench_run):
     res = json.loads((bench_run / "bench.json").read_text())
-    assert set(res["methods"]) == {"fte", "fte-oa", "trajopt", "planner"}
+    assert set(res["methods"]) == {"fte", "fte-oa", "trajopt", "planner", "mplib"}
     for m, e in res["methods"].items():
         for k in ("dtw_pos_m", "dtw_ori_rad", "goal_err_pos_m", "writing_error", "collided", "min_clearance"):
             assert k in e["summary"], (m, k)
@@ -29,6 +29,7 @@ def test_bench_writes_every_method(bench_run):
         assert e["summary"]["goal_err_pos_m"]["max"] < 5e-3  # every method reaches every goal
     assert res["methods"]["trajopt"]["opt_cost_decreased_share"] == 1.0
     assert res["methods"]["planner"]["plan_failures"] == 0
+    assert res["methods"]["mplib"]["plan_failures"] == 0
     assert res["speedup_reference"] == "fte-oa"
     table = (bench_run / "bench.md").read_text()
     assert "| writing error |" in table and "| time per demo [ms] |" in table
@@ -40,14 +41,15 @@ def test_same_samples_for_every_method(bench_run):
     import h5py
 
     goals = {}
-    for m in ("fte", "trajopt", "planner"):
+    for m in ("fte", "trajopt", "planner", "mplib"):
         with h5py.File(bench_run / m / "demos.h5", "r") as f:
             goals[m] = np.stack([f[f"data/demo_{i}"].attrs["fte_goals_pos"] for i in range(6)])
     np.testing.assert_array_equal(goals["fte"], goals["trajopt"])
     np.testing.assert_array_equal(goals["fte"], goals["planner"])
+    np.testing.assert_array_equal(goals["fte"], goals["mplib"])
 
 
-@pytest.mark.parametrize("method", ["fte-oa", "trajopt", "planner"])
+@pytest.mark.parametrize("method", ["fte-oa", "trajopt", "planner", "mplib"])
 def test_bench_metrics_match_fte_eval(bench_run, method):
     res = json.loads((bench_run / "bench.json").read_text())["methods"][method]["summary"]
     ev = run_eval(bench_run / method / "demos.h5", bench_run / "example" / "expert.h5",
