@@ -1,7 +1,9 @@
 """Every synthesis method behind one call, on the same perturbation samples.
 
 ``fte`` (DMP retargeting), ``fte-oa`` (with the density coupling), ``planner`` (RoboSplat-style
-keyframes + RRT-Connect; ``planner_obstacles`` plans against the density field) and ``trajopt``
+keyframes + RRT-Connect; ``planner_obstacles`` plans against the density field), ``mplib`` (the
+paper's MPLib baseline: keyframes solved to joints, joint-space RRT-Connect against the robot's
+collision meshes and the physics twin's shapes; needs the task's robot) and ``trajopt``
 (1001 DEMOS-style demo-anchored optimisation, with its collision term when the task has a
 scene). All draw the same perturbations and goals for demo ``i`` (see :mod:`fte.motion.perturb`),
 return the same :class:`SynthResult`, and are timed the same way: the wall time covers
@@ -14,6 +16,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from .errors import FteError
 from .motion.perturb import (
     PerturbationBatch,
@@ -22,12 +26,12 @@ from .motion.perturb import (
     sample_perturbations,
 )
 from .motion.skill import SkillModel, SynthBatch, collision_extras, concat_batches
-from .plan import TaskPlan, avoid_context
+from .plan import TaskPlan, avoid_context, segment_obstacles
 
 __all__ = ["METHODS", "SynthResult", "synthesize", "synthesize_method"]
 
 #: Method names accepted by ``fte synth --method`` and ``fte bench``.
-METHODS = ("fte", "fte-oa", "planner", "trajopt")
+METHODS = ("fte", "fte-oa", "planner", "mplib", "trajopt")
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +53,45 @@ class SynthResult:
     perturbations: PerturbationBatch
     object_poses: dict
     wall_time_s: float
+
+
+def held_objects(plan: TaskPlan, model: SkillModel) -> tuple:
+    """The objects the expert holds in each segment, as ``(k, name, tool_from_object (4, 4))``.
+
+    From the expert's own object motion (:func:`fte.motion.attach.object_motion`, the task's
+    semantics): an object carried through most of segment ``k``, at its pose relative to the tool
+    in the middle of the segment. A retargeted grasp keyframe moves with its object, so the
+    relative pose of a synthesized grasp is the expert's (the ``mplib`` baseline's attached
+    objects).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .motion.attach import gripper_threshold, object_motion, object_roles
+
+    if not plan.manipulated:
+        return ()
+    d = model.demo
+    opts = plan.task_check.attach
+    thr = gripper_threshold(d.gripper, opts.gripper_threshold)
+    attach = tuple(s.attach for s in plan.segments)
+    b = np.asarray(model.bounds) - model.bounds[0]
+    roles = object_roles(d.pos, d.quat_xyzw, d.gripper, d.t, b, plan.perturb.object_poses, plan.shapes,
+                         plan.manipulated, attach=attach, options=opts, threshold=thr)
+    mo = object_motion(d.pos[None], d.quat_xyzw[None], d.gripper[None], d.t, b, plan.perturb.object_poses,
+                       plan.shapes, plan.manipulated, push=roles, attach=attach, options=opts, threshold=thr)
+    out = []
+    for k in range(model.n_segments):
+        lo, hi = int(b[k]), int(b[k + 1])
+        for nm in plan.manipulated:
+            held = mo.carried[nm][0, lo:hi + 1]
+            if hi <= lo or held.mean() <= 0.5:
+                continue
+            i = lo + int(np.flatnonzero(held)[len(np.flatnonzero(held)) // 2])
+            tool = np.eye(4)
+            tool[:3, :3] = Rotation.from_quat(d.quat_xyzw[i]).as_matrix()
+            tool[:3, 3] = d.pos[i]
+            out.append((k, nm, np.linalg.inv(tool) @ mo.poses[nm][0, i]))
+    return tuple(out)
 
 
 def synthesize(
@@ -131,6 +174,8 @@ def synthesize_method(
     """
     if method not in METHODS:
         raise FteError(f"method: unknown {method!r}; expected one of {', '.join(METHODS)}")
+    if method == "mplib" and plan.joint_world is None:
+        raise FteError(f"{plan.name}: method 'mplib' plans the robot's joints; the task has no 'robot' section")
     if scene is None and (method == "fte-oa" or (method == "planner" and planner_obstacles)):
         raise FteError(f"{plan.name}: method {method!r}{' with obstacles' if planner_obstacles else ''} needs a scene "
                        "(the task has no 'scene' section)")
@@ -155,6 +200,14 @@ def synthesize_method(
             parts.append(model.rollout(goals.take(sl), avoid=av, measure=False))
             if progress is not None:
                 progress(sl.stop, n)
+    elif method == "mplib":
+        from .baselines.mplib import synthesize_mplib
+
+        world = plan.joint_world(scene, model.demo, held_objects(plan, model))
+        opts = plan.mplib if plan.mplib.seed is not None else replace(plan.mplib, seed=seed)
+        active = segment_obstacles(plan, model, world.body_names)[0] if world.body_names else None
+        parts.append(synthesize_mplib(model, goals, world, object_poses=poses, active=active, avoid=ctx,
+                                      options=opts, indices=pb.index, progress=progress, measure=False))
     elif method == "planner":
         from .baselines.planner import synthesize_planner
 
