@@ -61,12 +61,24 @@ class TaskEnv(gym.Env):
         datasets'); ``reset(seed=k)`` is demo ``k`` of a run with this seed.
     max_steps : int, optional
         Episode length in control steps (default :data:`HORIZON_FACTOR` x the instance's demo).
-    terminate_on_success : bool
-        End the episode at the first step at which the task succeeds.
+    terminate_on_success : bool, optional
+        End the episode at the first step at which the task succeeds (default: yes, except for
+        a task with a ``writing_error`` predicate, judged at the end of the episode: two strokes
+        of the examples' "A" are already within its bound).
     observe_objects : bool
         Include ``lowdim_object_<name>`` (the datasets store them; a policy may ignore them).
     method : str, optional
         Synthesis method of the instances' reference demos (default as ``fte synth``).
+    objects : {"physics", "kinematic"}
+        How the objects move: ``physics`` (default), the physics twin (MuJoCo: grasps, pushes,
+        releases and rests by contact); ``kinematic``, the datasets' own object model
+        (:mod:`fte.motion.attach`: grasped where the gripper closes on an object, pushed in the
+        segments where the expert pushes, here the instance's segments by sample index,
+        released onto the support below), recomputed over the episode at every step at the
+        control rate. The datasets store kinematic poses computed along the synthesized
+        (full-rate) path; at the control rate a push moves the object by up to a few
+        centimetres more or less (the push acts per sample), so neither mode reproduces a
+        pushed object's stored pose to the millimetre.
     render_mode : {"rgb_array"}, optional
         ``env.render()`` returns the cameras side by side.
     quiet : bool
@@ -76,8 +88,9 @@ class TaskEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, task, *, render: bool | None = None, instance_seed: int | None = None,
-                 max_steps: int | None = None, terminate_on_success: bool = True, observe_objects: bool = True,
-                 method: str | None = None, render_mode: str | None = None, quiet: bool = True):
+                 max_steps: int | None = None, terminate_on_success: bool | None = None, observe_objects: bool = True,
+                 method: str | None = None, render_mode: str | None = None, objects: str = "physics",
+                 quiet: bool = True):
         from ..sim import Twin
         from ..task.twin import twin_scene
 
@@ -91,6 +104,10 @@ class TaskEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": self.rate_hz}
         self.instance_seed = heldout_seed(cfg) if instance_seed is None else int(instance_seed)
         self.max_steps = None if max_steps is None else int(max_steps)
+        if terminate_on_success is None:
+            # A partly written letter can already be within a writing-error bound: a writing
+            # task is judged at the end of the episode.
+            terminate_on_success = not any(p.kind == "writing_error" for p in self.plan.success)
         self.terminate_on_success = bool(terminate_on_success)
         if render_mode not in (None, "rgb_array"):
             raise FteError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
@@ -114,8 +131,11 @@ class TaskEnv(gym.Env):
             key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
             keys = tuple(key_of[c] for c in self.renderer.camera_names) if do_render else ()
             shape = (cfg.cameras[0].height, cfg.cameras[0].width)
-        self.twin = Twin(twin_scene(cfg, self.scene))
-        self._bodies = {b.name for b in self.twin.scene.bodies}
+        if objects not in ("physics", "kinematic"):
+            raise FteError(f"objects: expected 'physics' or 'kinematic', got {objects!r}")
+        self.objects = objects
+        self.twin = Twin(twin_scene(cfg, self.scene)) if objects == "physics" else None
+        self._bodies = {b.name for b in self.twin.scene.bodies} if self.twin is not None else set()
         jn = ()
         if self.robot is not None:
             jn = tuple(self.robot.arm_joints) + tuple(self.robot.options.gripper_joints)
@@ -130,6 +150,11 @@ class TaskEnv(gym.Env):
     # -- state --------------------------------------------------------------------------------
 
     @property
+    def steps(self) -> int:
+        """Control steps taken in this episode."""
+        return self._steps
+
+    @property
     def reference(self) -> Reference | None:
         """The current instance and its synthesized demo."""
         return self._ref
@@ -139,8 +164,23 @@ class TaskEnv(gym.Env):
         return np.concatenate([q, np.repeat(r.gripper_joint_value(np.array(g)), len(r.gripper_qidx))])
 
     def _object_poses(self) -> dict:
+        if self.twin is None:
+            return self._kinematic_poses()
         sim = self.twin.object_poses()
         return {nm: sim[nm] if nm in sim else self._ref.initial_poses[nm] for nm in self.cfg.objects}
+
+    def _kinematic_poses(self) -> dict:
+        from ..outcomes import object_motion_of
+
+        h = self._hist
+        pos = np.stack(h["pos"] + [self._pos])[None]
+        quat = np.stack(h["quat"] + [self._quat])[None]
+        g = np.asarray(h["gripper"] + [self._g])[None]
+        t_n = pos.shape[1]
+        init = {nm: p[None] for nm, p in self._ref.initial_poses.items()}
+        m = object_motion_of(self.plan, self.model, pos, quat, g, np.arange(t_n) * self.dt,
+                             clip_bounds(self._ref.bounds, t_n), init)
+        return {nm: m.poses[nm][0, -1] if nm in m.poses else self._ref.initial_poses[nm] for nm in self.cfg.objects}
 
     def _images(self) -> dict:
         if self.renderer is None:
@@ -197,11 +237,12 @@ class TaskEnv(gym.Env):
             self._q = np.asarray(ref.arm_q[0], dtype=np.float64).copy()
             m = tool_poses(self.robot, self._q, self._g)
             self._pos, self._quat = m[:3, 3].copy(), Rotation.from_matrix(m[:3, :3]).as_quat()
-        self.twin.reset({nm: p for nm, p in ref.initial_poses.items() if nm in self._bodies}, self._pos, self._quat,
-                        self._g)
+        if self.twin is not None:
+            self.twin.reset({nm: p for nm, p in ref.initial_poses.items() if nm in self._bodies}, self._pos,
+                            self._quat, self._g)
         self._jitter = np.random.default_rng([ref.seed, ref.index, 0x1D])
-        self._poses_now = self._object_poses()
         self._hist = {"pos": [], "quat": [], "gripper": [], "q": [], "poses": {}}
+        self._poses_now = self._object_poses()
         self._record()
         self._steps = 0
         self._clips = {"ik": 0, "speed": 0}
@@ -235,23 +276,30 @@ class TaskEnv(gym.Env):
         if self.robot is not None:
             p, q = self._apply_ik(p, q, g)
         self._pos, self._quat, self._g = p, q, g
-        self.twin.step(p, q, g, self.dt)
+        if self.twin is not None:
+            self.twin.step(p, q, g, self.dt)
         self._poses_now = self._object_poses()
         self._steps += 1
         self._record()
         obs = self._obs()
-        out = self._outcome()
-        first = out.success and not self._succeeded
-        self._succeeded |= out.success
+        out = self._outcome(validity=False)
+        if self.terminate_on_success:
+            first = out.success and not self._succeeded
+            self._succeeded |= out.success
+        else:  # judged at the end: success is the outcome of the episode as it stands
+            first = out.success and not self._succeeded
+            self._succeeded = out.success
         terminated = bool(self._succeeded and self.terminate_on_success)
         truncated = bool(not terminated and self._steps >= self._limit)
+        if terminated or truncated:  # validity is decided over the whole episode
+            out = self._outcome(validity=True)
         info = self._info(final=terminated or truncated, outcome=out)
         return obs, 1.0 if first else 0.0, terminated, truncated, info
 
-    def _outcome(self):
+    def _outcome(self, validity: bool):
         h = self._hist
         poses = {nm: np.stack(v) for nm, v in h["poses"].items()}
-        return episode_outcome(self.plan, self.model, poses, np.stack(h["pos"]), self._ref.bounds)
+        return episode_outcome(self.plan, self.model, poses, np.stack(h["pos"]), self._ref.bounds, validity=validity)
 
     def collisions(self) -> dict:
         """The episode's collisions with the scene's density field so far: ``ee_collided``,

@@ -92,7 +92,8 @@ def closed_loop_predicates(preds, poses: dict, shapes: dict, ref_bounds: np.ndar
     return out
 
 
-def episode_outcome(plan, model, poses: dict, pos: np.ndarray, ref_bounds: np.ndarray) -> EpisodeOutcome:
+def episode_outcome(plan, model, poses: dict, pos: np.ndarray, ref_bounds: np.ndarray, *,
+                    validity: bool = True) -> EpisodeOutcome:
     """Success, validity and writing error of one episode.
 
     Parameters
@@ -105,6 +106,9 @@ def episode_outcome(plan, model, poses: dict, pos: np.ndarray, ref_bounds: np.nd
         The tool's path (task frame).
     ref_bounds : (K + 1,) int
         The instance's synthesized demo's segment boundaries.
+    validity : bool
+        Check physical validity (False: reported valid; the environment checks it at the
+        episode's end only, where it is decided).
     """
     from ..outcomes import _writing
 
@@ -117,6 +121,9 @@ def episode_outcome(plan, model, poses: dict, pos: np.ndarray, ref_bounds: np.nd
     labels = tuple(s.label for s in model.segments)
     preds = closed_loop_predicates(plan.success, P, plan.shapes, ref_bounds, labels, writing_error=err)
     ok = bool(task_success(preds, 1)[0])
+    if not validity:
+        return EpisodeOutcome(success=ok, predicates={k: bool(v[0]) for k, v in preds.items()}, valid=True,
+                              invalid_reasons=(), writing_error=None if err is None else float(err[0]))
     motion = ObjectMotion(poses=P, carried={}, grasp_index={}, grasp_width_m={}, open_before_grasp={}, pushed={})
     valid, reasons = physical_validity(motion, plan.shapes, plan.manipulated, open_m=plan.gripper_open_m,
                                        closed_m=plan.gripper_closed_m, options=plan.task_check.validity)

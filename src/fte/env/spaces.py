@@ -53,11 +53,6 @@ class ObsLayout:
     image_shape: tuple[int, int] | None = None
 
 
-def _xyzw_of(m: np.ndarray) -> np.ndarray:
-    m = np.asarray(m, dtype=np.float64)
-    return np.concatenate([m[:3, 3], Rotation.from_matrix(m[:3, :3]).as_quat()])
-
-
 def observation(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: float,
                 joints: np.ndarray | None = None, objects: dict | None = None,
                 images: dict | None = None) -> dict:
@@ -86,8 +81,11 @@ def observation(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripp
                                                  np.array([float(gripper)]), rot6d=layout.rot6d)[0]}
     if layout.joint_names:
         out["lowdim_joint_states"] = np.asarray(joints, dtype=np.float32).reshape(len(layout.joint_names))
-    for nm in layout.object_names:
-        out[f"lowdim_object_{nm}"] = _xyzw_of(objects[nm]).astype(np.float32)
+    if layout.object_names:
+        m = np.stack([np.asarray(objects[nm], dtype=np.float64) for nm in layout.object_names])
+        xyzw = np.concatenate([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat()], axis=1).astype(np.float32)
+        for j, nm in enumerate(layout.object_names):
+            out[f"lowdim_object_{nm}"] = xyzw[j]
     for k in layout.camera_keys:
         out[f"rgb_{k}"] = np.asarray(images[k], dtype=np.uint8)
     return out
