@@ -28,10 +28,11 @@ LAYERS: list[tuple[str, ...]] = [
     ("fte.config",),                                                           # the task config
     ("fte.task", "fte.examples"),                                              # what reads the config
     ("fte.pipeline", "fte.bench", "fte.report", "fte.runs"),                   # the jobs, report, runs at scale
+    ("fte.env",),                                                              # closed-loop environments, policy-eval
     ("fte.cli", "fte"),                                                        # the command, the lazy root
 ]
 # Only these read the task config (import fte.config).
-CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.cli")
+CONFIG_READERS = ("fte.config", "fte.task", "fte.examples", "fte.pipeline", "fte.bench", "fte.env", "fte.cli")
 
 
 def _module_name(path: Path) -> str:

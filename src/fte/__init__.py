@@ -44,7 +44,7 @@ _EXPORTS = {
 _SUBMODULES = {"baselines", "bench", "cli", "config", "demo", "errors", "evaluate", "examples", "io", "methods",
                "metrics", "motion", "options", "pipeline", "plan", "plots", "progress", "rotations", "scene",
                "task", "gaussians", "sh", "report", "jitcache", "joint_space", "robot", "runs", "extras", "sim",
-               "outcomes"}
+               "outcomes", "env"}
 
 __all__ = sorted(_EXPORTS) + ["metrics", "__version__"]
 

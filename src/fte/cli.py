@@ -20,6 +20,7 @@ _EPILOG = """examples:
   fte synth my_task/task.yaml --out out/mine --num-demos 500 --seed 3
   fte eval out/mine/demos.h5 --expert my_task/expert.h5
   fte bench --example write-a --out out/bench-write-a      # FTE vs the planner and trajopt baselines
+  fte policy-eval sweep --policy fte.env.policies:ExpertReplay --episodes 5 --no-render   # closed loop
   fte segment my_task/expert.h5 --plot segments.png
   fte align scan.ply --target table_points.npy --scale --out scan.align.json
   fte align scan.ply --robot my_task/task.yaml --q 0 -1.2 1.9 0 0.9 1.57 --scale   # ICP to the arm's surface
@@ -163,6 +164,33 @@ def build_parser() -> argparse.ArgumentParser:
     al.add_argument("--max-correspondence-m", type=float, default=None, metavar="M",
                     help="ignore pairs farther apart than M metres")
     al.add_argument("--quiet", action="store_true", help="print only errors (no summary, no warnings)")
+
+    pe = sub.add_parser("policy-eval", help="a policy's closed-loop success on a task's held-out instances "
+                                            "(the task as a gymnasium environment)")
+    pe.add_argument("task", metavar="TASK", help=f"task config (task.yaml) or a built-in example: {', '.join(EXAMPLE_NAMES)}")
+    pe.add_argument("--policy", required=True, metavar="SPEC",
+                    help="module:callable (a function from an observation history to an action chunk, or a class "
+                         "built as cls(env, **args); module may be a .py path), e.g. fte.env.policies:ExpertReplay")
+    pe.add_argument("--episodes", type=int, default=50, metavar="N", help="episodes, one instance each (default 50)")
+    pe.add_argument("--seed", type=int, default=0, metavar="S", help="first instance index (default 0): instances "
+                    "S .. S+N-1 of the held-out stream")
+    pe.add_argument("--out", type=_out_path, metavar="DIR", help="output folder (default: policy-eval-<task name>)")
+    pe.add_argument("--render", action=argparse.BooleanOptionalAction, default=None,
+                    help="camera images in the observations (default: the task's render.enabled)")
+    pe.add_argument("--videos", action=argparse.BooleanOptionalAction, default=None,
+                    help="a video per episode (default: when rendering)")
+    pe.add_argument("--n-obs-steps", type=int, metavar="K", help="observation history (default: the policy's "
+                    "n_obs_steps attribute, else 2)")
+    pe.add_argument("--n-action-steps", type=int, metavar="K", help="actions executed per policy call (default: the "
+                    "policy's n_action_steps attribute, else 8)")
+    pe.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
+                    help="keyword argument of a policy class (repeatable; values read as JSON where they parse)")
+    pe.add_argument("--instance-seed", type=int, metavar="S",
+                    help="seed of the instance stream (default: synth.seed + 1000003, disjoint from the datasets')")
+    pe.add_argument("--max-steps", type=int, metavar="K", help="episode length in control steps (default: 1.5 x the "
+                    "instance's synthesized demo)")
+    pe.add_argument("--quiet", action="store_true", help="no progress output")
+    pe.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
 
     g = sub.add_parser("segment", help="print and draw the segments of a demo")
     g.add_argument("demo", type=Path, metavar="DEMO", help="the demo file (teleop/robomimic HDF5, NPZ or CSV)")
@@ -446,6 +474,35 @@ def _cmd_segment(a) -> int:
     return 0
 
 
+def _cmd_policy_eval(a) -> int:
+    kwargs = {}
+    for item in a.policy_arg:
+        k, sep, v = item.partition("=")
+        if not sep or not k:
+            raise FteError(f"--policy-arg {item!r}: expected KEY=VALUE")
+        kwargs[k] = v
+    for name in ("episodes", "n_obs_steps", "n_action_steps", "max_steps"):
+        v = getattr(a, name)
+        if v is not None and v < 1:
+            raise FteError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
+    if a.seed < 0:
+        raise FteError(f"--seed must be >= 0, got {a.seed}")
+    from .env.evaluate import run_policy_eval
+    from .env.instances import load_task
+
+    cfg = load_task(a.task)
+    out = a.out if a.out is not None else Path(f"policy-eval-{cfg.name}")
+    res = run_policy_eval(cfg, a.policy, out, episodes=a.episodes, seed=a.seed, render=a.render, videos=a.videos,
+                          n_obs_steps=a.n_obs_steps, n_action_steps=a.n_action_steps, policy_kwargs=kwargs,
+                          instance_seed=a.instance_seed, max_steps=a.max_steps, overwrite=a.overwrite, quiet=a.quiet)
+    if not a.quiet:
+        s = res["summary"]
+        lo, hi = s["success_ci95"]
+        print(f"{cfg.name}: {a.policy}: success {s['successes']}/{s['episodes']} ({s['success_rate']:.1%}, Wilson 95 % "
+              f"{lo:.1%}-{hi:.1%}); {out / 'results.json'}, {out / 'report.html'}")
+    return 0
+
+
 def _mute(*_a, **_k) -> None:
     pass
 
@@ -466,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("ignore")
     try:
         return {"example": _cmd_example, "synth": _cmd_synth, "eval": _cmd_eval, "segment": _cmd_segment,
-                "align": _cmd_align, "bench": _cmd_bench}[a.command](a)
+                "align": _cmd_align, "bench": _cmd_bench, "policy-eval": _cmd_policy_eval}[a.command](a)
     except FteError as e:
         print(f"fte: error: {e}", file=sys.stderr)
         return 1

@@ -22,12 +22,19 @@ def make_env(task, **kwargs):
     return TaskEnv(task, **kwargs)
 
 
+_SUBMODULES = ("env", "instances", "spaces", "outcome", "policies", "evaluate", "checkpoints")
+
+
 def __getattr__(name):
+    import importlib
+
     if name == "TaskEnv":
         from .env import TaskEnv
 
         return TaskEnv
-    raise AttributeError(name)
+    if name in _SUBMODULES:  # fte.env.policies etc. after ``import fte.env``
+        return importlib.import_module(f"fte.env.{name}")
+    raise AttributeError(f"module 'fte.env' has no attribute {name!r}")
 
 
 def register_envs() -> None:
