@@ -142,7 +142,13 @@ class TaskEnv(gym.Env):
         objects = tuple(cfg.objects) if observe_objects else ()
         self.layout = ObsLayout(rot6d=cfg.output.rot6d, action=cfg.output.action, joint_names=jn,
                                 object_names=objects, camera_keys=keys, image_shape=shape)
-        self.observation_space = observation_space(self.layout)
+        lim = None
+        if self.robot is not None:
+            r = self.robot
+            a, b = sorted(r.options.gripper_map)
+            ng = len(r.gripper_qidx)
+            lim = (np.concatenate([r.lower, np.full(ng, a)]), np.concatenate([r.upper, np.full(ng, b)]))
+        self.observation_space = observation_space(self.layout, lim)
         self.action_space = action_space(self.layout)
         self._next_index = 0
         self._ref: Reference | None = None

@@ -135,15 +135,29 @@ def target_from_action(layout: ObsLayout, action, pos: np.ndarray, quat_xyzw: np
     return p1, q1, float(np.clip(a[9], 0.0, 1.0))
 
 
-def observation_space(layout: ObsLayout, n_joints_lim: tuple | None = None):
-    """The gymnasium ``Dict`` space of :func:`observation`."""
+#: Bound of observed positions, m (the range fte writes poses in, ``fte.task.preflight``).
+POS_BOUND_M = 100.0
+
+
+def observation_space(layout: ObsLayout, joint_limits: tuple | None = None):
+    """The gymnasium ``Dict`` space of :func:`observation`.
+
+    ``joint_limits``: ``(lower (J,), upper (J,))`` of the stored joints (rad; default +-10 pi).
+    """
     from gymnasium import spaces
 
-    d = {"lowdim_ee_states": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)}
+    b = POS_BOUND_M
+    d = {"lowdim_ee_states": spaces.Box(np.array([-b] * 3 + [-1.0] * 6 + [0.0], np.float32),
+                                        np.array([b] * 3 + [1.0] * 6 + [1.0], np.float32), dtype=np.float32)}
     if layout.joint_names:
-        d["lowdim_joint_states"] = spaces.Box(-np.inf, np.inf, (len(layout.joint_names),), np.float32)
+        j = len(layout.joint_names)
+        lo, hi = joint_limits if joint_limits is not None else (np.full(j, -10 * np.pi), np.full(j, 10 * np.pi))
+        lo = np.where(np.isfinite(lo), lo, -10 * np.pi) - 1e-4  # float32 rounding at a limit
+        hi = np.where(np.isfinite(hi), hi, 10 * np.pi) + 1e-4
+        d["lowdim_joint_states"] = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
     for nm in layout.object_names:
-        d[f"lowdim_object_{nm}"] = spaces.Box(-np.inf, np.inf, (7,), np.float32)
+        d[f"lowdim_object_{nm}"] = spaces.Box(np.array([-b] * 3 + [-1.0] * 4, np.float32),
+                                              np.array([b] * 3 + [1.0] * 4, np.float32), dtype=np.float32)
     for k in layout.camera_keys:
         h, w = layout.image_shape
         d[f"rgb_{k}"] = spaces.Box(0, 255, (h, w, 3), np.uint8)

@@ -1,0 +1,323 @@
+"""The closed-loop environments (fte.env): gymnasium's checker, the datasets' observations and
+actions reproduced by a replay, the reference policies, policy-eval and its statistics.
+
+The slow tests are the issue's done criteria at full size (50 held-out instances per example,
+rendered replays of every example); the default suite runs small versions of each.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+gym = pytest.importorskip("gymnasium")
+pytest.importorskip("mujoco")
+
+from fte.env import ENV_IDS, make_env  # noqa: E402
+from fte.env.evaluate import evaluate_policy, wilson_interval  # noqa: E402
+from fte.env.policies import DoNothing, ExpertReplay, NoisyReplay, rollout  # noqa: E402
+from fte.env.spaces import ObsLayout, observation, target_from_action  # noqa: E402
+from fte.errors import FteError  # noqa: E402
+from fte.io.actions import actions_from_poses  # noqa: E402
+
+EXAMPLES = ("push-pick-place", "sweep", "write-a")
+_ENVS: dict = {}
+
+
+def _env(name: str, **kw):
+    # one environment per example and settings for the module (building one costs a few seconds)
+    key = (name, tuple(sorted(kw.items())))
+    if key not in _ENVS:
+        _ENVS[key] = make_env(name, **kw)
+    return _ENVS[key]
+
+
+# -- spaces ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["delta", "absolute"])
+@pytest.mark.parametrize("rot6d", ["columns", "rows"])
+def test_actions_written_by_the_writers_decode_to_their_poses(kind, rot6d):
+    rng = np.random.default_rng(3)
+    n = 30
+    pos = np.cumsum(rng.normal(0, 0.01, (n, 3)), axis=0) + [0.5, 0.0, 0.2]
+    quat = (Rotation.from_rotvec(rng.normal(0, 0.3, 3)) * Rotation.from_rotvec(
+        np.cumsum(rng.normal(0, 0.05, (n, 3)), axis=0))).as_quat()
+    g = rng.uniform(0, 1, n)
+    acts = actions_from_poses(pos, quat, g, kind=kind, rot6d=rot6d)  # the dataset writers' encoding
+    lay = ObsLayout(rot6d=rot6d, action=kind)
+    p, q = pos[0], quat[0]
+    for k in range(n - 1):
+        p, q, gk = target_from_action(lay, acts[k], p, q)
+        assert np.abs(p - pos[k + 1]).max() < 1e-5  # float32 actions
+        assert (Rotation.from_quat(q).inv() * Rotation.from_quat(quat[k + 1])).magnitude() < 1e-5
+        assert gk == pytest.approx(g[k + 1], abs=1e-6)
+
+
+def test_observation_is_a_dataset_row():
+    # rot6d by hand: the first two columns (or rows) of R, as fte.io.actions documents
+    R = Rotation.from_rotvec([0.3, -0.2, 0.9]).as_matrix()
+    q = Rotation.from_matrix(R).as_quat()
+    obj = np.eye(4)
+    obj[:3, 3] = [0.1, 0.2, 0.3]
+    for rot6d, r6 in (("columns", [R[0, 0], R[1, 0], R[2, 0], R[0, 1], R[1, 1], R[2, 1]]),
+                      ("rows", [R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2]])):
+        lay = ObsLayout(rot6d=rot6d, joint_names=("a", "b"), object_names=("box",), camera_keys=("images_0",),
+                        image_shape=(2, 3))
+        o = observation(lay, [1.0, 2.0, 3.0], q, 0.25, np.array([0.1, 0.2]), {"box": obj},
+                        {"images_0": np.full((2, 3, 3), 7, np.uint8)})
+        np.testing.assert_allclose(o["lowdim_ee_states"], [1, 2, 3, *r6, 0.25], atol=1e-6)
+        assert o["lowdim_ee_states"].dtype == np.float32
+        np.testing.assert_allclose(o["lowdim_object_box"], [0.1, 0.2, 0.3, 0, 0, 0, 1], atol=1e-7)
+        assert o["rgb_images_0"].shape == (2, 3, 3) and o["rgb_images_0"].dtype == np.uint8
+
+
+def test_bad_actions_are_errors():
+    lay = ObsLayout()
+    with pytest.raises(FteError, match="10 finite numbers"):
+        target_from_action(lay, np.zeros(9), np.zeros(3), [0, 0, 0, 1])
+    with pytest.raises(FteError, match="does not define a rotation"):
+        target_from_action(lay, np.zeros(10), np.zeros(3), [0, 0, 0, 1])
+
+
+# -- statistics -----------------------------------------------------------------------------------
+
+
+def test_wilson_interval_closed_forms():
+    z2 = 1.959963984540054 ** 2
+    # no success: (0, z^2 / (n + z^2)); all: (n / (n + z^2), 1)
+    assert wilson_interval(0, 3) == (0.0, pytest.approx(z2 / (3 + z2)))
+    assert wilson_interval(50, 50) == (pytest.approx(50 / (50 + z2)), 1.0)
+    lo, hi = wilson_interval(5, 10)  # the textbook value
+    assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+# -- gymnasium ------------------------------------------------------------------------------------
+
+
+def test_registered_ids():
+    for env_id, example in ENV_IDS.items():
+        spec = gym.spec(env_id)
+        assert spec.kwargs["task"] == example
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_gymnasium_checker_passes(name):
+    from gymnasium.utils.env_checker import check_env
+
+    env = _env(name, render=False)
+    check_env(env, skip_render_check=True)
+    assert set(env.observation_space.spaces) >= {"lowdim_ee_states", "lowdim_joint_states"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_gymnasium_checker_passes_with_images(name):
+    from gymnasium.utils.env_checker import check_env
+
+    env = make_env(name, render=True, render_mode="rgb_array")
+    check_env(env)
+    keys = [k for k in env.observation_space.spaces if k.startswith("rgb_")]
+    assert keys == [f"rgb_{k}" for k in env.cfg.camera_keys]
+
+
+def test_instances_are_held_out_and_reproducible():
+    env = _env("write-a", render=False)
+    assert env.instance_seed != env.cfg.synth.seed
+    a, _ = env.reset(seed=3)
+    b, _ = env.reset(seed=3)
+    c, _ = env.reset(seed=4)
+    np.testing.assert_array_equal(a["lowdim_ee_states"], b["lowdim_ee_states"])
+    assert np.abs(a["lowdim_ee_states"] - c["lowdim_ee_states"]).max() > 1e-3  # another start
+    d, _ = env.reset()  # the next instance
+    np.testing.assert_array_equal(d["lowdim_ee_states"], env.reset(seed=5)[0]["lowdim_ee_states"])
+
+
+def test_unreachable_targets_are_clipped_and_counted():
+    env = _env("write-a", render=False)
+    obs, _ = env.reset(seed=0)
+    a = np.array([0.1, 0, 0.1, 1, 0, 0, 0, 1, 0, 0], np.float32)  # 14 cm per step, out towards +x, +z
+    for _ in range(30):
+        obs, r, term, trunc, info = env.step(a)
+    assert info["ik_clips"] + info["speed_clips"] > 0
+    # where the arm went is where the observation says: the FK of the observed joints
+    from fte.robot import tool_poses
+
+    q = obs["lowdim_joint_states"][:env.robot.n].astype(np.float64)
+    m = tool_poses(env.robot, q, float(obs["lowdim_ee_states"][9]))
+    assert np.abs(m[:3, 3] - obs["lowdim_ee_states"][:3]).max() < 1e-5
+    base = env.robot.task_from_base[:3, 3]
+    assert np.linalg.norm(obs["lowdim_ee_states"][:3] - base) < 1.5  # within the arm's reach, not 4 m away
+
+
+# -- the replay test: stored actions reproduce the stored observations ----------------------------
+
+
+def _synth(cfg, out, render: bool):
+    from fte.pipeline import run_synth
+
+    run_synth(cfg, out, num_demos=2, seed=7, render=render, formats=("dp-zarr",), plots=False, quiet=True)
+    import h5py
+    import zarr
+
+    z = zarr.open_group(str(out / "dataset.zarr"), mode="r")
+    with h5py.File(out / "demos.h5", "r") as f:
+        ok = [bool(f[f"data/demo_{i}"].attrs["fte_task_success"]) for i in range(2)]
+    return z, ok
+
+
+def _psnr(a, b) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return 99.0 if mse == 0 else float(10 * np.log10(255.0 ** 2 / mse))
+
+
+def _replay(env, z, e: int, ends):
+    a0, a1 = (0 if e == 0 else int(ends[e - 1])), int(ends[e])
+    data = {k: z["data"][k][a0:a1] for k in z["data"].keys()}
+    obs, _ = env.reset(options={"instance_seed": 7, "index": e})
+    seen = [obs]
+    for j in range(a1 - a0 - 1):
+        obs, r, term, trunc, info = env.step(data["action"][j])
+        seen.append(obs)
+    return data, {k: np.stack([o[k] for o in seen]) for k in seen[0]}, info
+
+
+def _check_lowdim(env, data, got):
+    n = env.robot.n
+    assert np.abs(got["lowdim_ee_states"][:, :3] - data["lowdim_ee_states"][:, :3]).max() < 1e-3  # 1 mm
+    assert np.abs(got["lowdim_ee_states"][:, 3:] - data["lowdim_ee_states"][:, 3:]).max() < 1e-3
+    assert np.abs(got["lowdim_joint_states"][:, :n] - data["lowdim_joint_states"][:, :n]).max() < 1e-3  # 1 mrad
+    # the gripper joint: the robot's map of the stored gripper value (the stored column is the
+    # linear interpolation of the full-rate joint, the stored gripper a zero-order hold)
+    gj = env.robot.gripper_joint_value(data["lowdim_ee_states"][:, 9])
+    assert np.abs(got["lowdim_joint_states"][:, n] - gj).max() < 1e-5
+    static = [nm for nm in env.cfg.objects if env.cfg.objects[nm].role not in ("manipulated", "target")]
+    for nm in static:
+        assert np.abs(got[f"lowdim_object_{nm}"] - data[f"lowdim_object_{nm}"]).max() < 1e-3
+
+
+def test_replay_reproduces_the_stored_dataset_write_a(tmp_path):
+    env = _env("write-a", render=False, terminate_on_success=False)
+    z, ok = _synth(env.cfg, tmp_path / "run", render=False)
+    ends = z["meta/episode_ends"][:]
+    for e in range(2):
+        data, got, info = _replay(env, z, e, ends)
+        _check_lowdim(env, data, got)
+        assert np.abs(got["lowdim_object_board"] - data["lowdim_object_board"]).max() < 1e-3
+        assert info["success"] == ok[e] is True
+        # the episode's writing error is the stored demo's, up to the 10 Hz path vs the full-rate one
+        assert info["writing_error"] < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_replay_reproduces_the_stored_rendered_dataset(name, tmp_path):
+    env = make_env(name, render=True, terminate_on_success=False)
+    z, ok = _synth(env.cfg, tmp_path / "run", render=True)
+    ends = z["meta/episode_ends"][:]
+    keys = [f"rgb_{k}" for k in env.cfg.camera_keys]
+    for e in range(2):
+        data, got, info = _replay(env, z, e, ends)
+        _check_lowdim(env, data, got)
+        assert info["success"] == ok[e] is True
+        # the scene camera: the same images wherever the objects are where the data has them
+        first_move = len(data["action"])
+        for nm in env.plan.manipulated:
+            d = np.linalg.norm(got[f"lowdim_object_{nm}"][:, :3] - data[f"lowdim_object_{nm}"][:, :3], axis=1)
+            moved = np.flatnonzero(d > 1e-3)
+            if len(moved):
+                first_move = min(first_move, int(moved[0]))
+        for k in keys:
+            ps = [_psnr(got[k][j], data[k][j]) for j in range(len(data[k]))]
+            assert min(ps[:first_move]) >= 40.0, (k, min(ps[:first_move]))
+        assert np.mean([_psnr(got[keys[0]][j], data[keys[0]][j]) for j in range(len(data[keys[0]]))]) >= 40.0
+
+
+# -- reference policies ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_expert_replay_succeeds_and_doing_nothing_fails(name):
+    env = _env(name, render=False)
+    ev = evaluate_policy(env, ExpertReplay(env), 2, 0)
+    assert [e["success"] for e in ev["episodes"]] == [True, True]
+    assert all(e["valid"] and not e.get("arm_collided") and e["ik_clips"] == 0 for e in ev["episodes"])
+    ev = evaluate_policy(env, DoNothing(env), 1, 0)
+    assert [e["success"] for e in ev["episodes"]] == [False]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_expert_replay_succeeds_on_50_held_out_instances_and_doing_nothing_on_none(name):
+    env = _env(name, render=False)
+    ev = evaluate_policy(env, ExpertReplay(env), 50, 0)
+    assert ev["summary"]["successes"] == 50, [e for e in ev["episodes"] if not e["success"]]
+    ev = evaluate_policy(env, DoNothing(env), 50, 0)
+    assert ev["summary"]["successes"] == 0
+
+
+def test_noisy_replay_writes_worse_with_more_noise():
+    env = _env("write-a", render=False)
+    errs = []
+    for noise in (0.0, 0.002, 0.006):
+        ev = evaluate_policy(env, NoisyReplay(env, noise_m=noise, seed=1), 3, 0)
+        errs.append(np.mean([e["writing_error"] for e in ev["episodes"]]))
+    assert errs[0] < errs[1] < errs[2], errs
+
+
+@pytest.mark.slow
+def test_noisy_replay_degrades_monotonically():
+    env = _env("push-pick-place", render=False)
+    rates = []
+    for noise in (0.0, 0.003, 0.006, 0.012):
+        ev = evaluate_policy(env, NoisyReplay(env, noise_m=noise, seed=1), 30, 0)
+        rates.append(ev["summary"]["success_rate"])
+    assert rates[0] == 1.0 and all(a >= b for a, b in zip(rates, rates[1:])) and rates[-1] < 0.5, rates
+
+
+def test_kinematic_objects_follow_the_datasets_model():
+    env = _env("push-pick-place", render=False, objects="kinematic")
+    r = rollout(env, ExpertReplay(env), seed=0)
+    assert r["info"]["success"]
+
+
+# -- fte policy-eval ------------------------------------------------------------------------------
+
+
+def test_policy_eval_runs_a_module_callable_policy(tmp_path, capsys):
+    from pathlib import Path
+
+    from fte.cli import main
+
+    pol = Path(__file__).parent / "_env_policies.py"
+    out = tmp_path / "pe"
+    rc = main(["policy-eval", "write-a", "--policy", f"{pol}:hold", "--episodes", "2", "--seed", "4",
+               "--no-render", "--out", str(out), "--quiet"])
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text())
+    s = res["summary"]
+    assert s["episodes"] == 2 and s["successes"] == 0 and s["success_ci95"] == [0.0, pytest.approx(0.6576, abs=1e-4)]
+    assert res["seeds"] == [4, 5] and [e["instance_index"] for e in res["episodes"]] == [4, 5]
+    assert res["n_obs_steps"] == 3 and res["n_action_steps"] == 2  # the callable's attributes
+    assert all(e["writing_error"] == 1.0 for e in res["episodes"])  # nothing written
+    assert (out / "report.html").read_text().count("<tr>") >= 10
+    # a class SPEC, built with the environment and --policy-arg
+    rc = main(["policy-eval", "write-a", "--policy", "fte.env.policies:NoisyReplay", "--policy-arg", "noise_m=0",
+               "--episodes", "1", "--no-render", "--out", str(tmp_path / "pe2"), "--quiet"])
+    assert rc == 0
+    assert json.loads((tmp_path / "pe2" / "results.json").read_text())["summary"]["successes"] == 1
+
+
+def test_policy_eval_bad_specs_are_one_line_errors(tmp_path, capsys):
+    from fte.cli import main
+
+    for spec, msg in (("nosuchmodule_xyz:f", "cannot import"), ("fte.env.policies:Nope", "has no attribute"),
+                      ("justaname", "expected module:callable")):
+        assert main(["policy-eval", "write-a", "--policy", spec, "--episodes", "1", "--no-render",
+                     "--out", str(tmp_path / "x"), "--quiet"]) == 1
+        assert msg in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
