@@ -1,0 +1,95 @@
+"""Speed of the closed-loop environments (fte.env): seconds per control step, with and without
+rendering, and where they go.
+
+For each example, ``--episodes`` expert-replay episodes (held-out instances 0..) are run in one
+environment without rendering and in one rendering both 240x320 cameras (the scene camera with
+the incremental renderer's static checkpoints, the wrist camera) and the Spot Arm; printed per
+configuration: wall and CPU seconds per step (everything but the policy: action decoding, IK,
+the physics twin, rendering, observation, success), its parts, and the real-time factor against
+the control period (0.1 s at 10 Hz). The first episode of each environment is a warm-up (numba
+kernels, caches) and is not counted.
+
+Run: ``python benchmarks/bench_env.py [--examples push-pick-place sweep write-a] [--episodes 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from fte.env import make_env  # noqa: E402
+from fte.env.policies import ExpertReplay, rollout  # noqa: E402
+
+
+def _timed(obj, name: str, acc: dict, key: str):
+    fn = getattr(obj, name)
+
+    def wrap(*a, **k):
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            acc[key][0] += time.perf_counter() - t0
+            acc[key][1] += time.process_time() - c0
+
+    setattr(obj, name, wrap)
+
+
+def measure(name: str, render: bool, episodes: int) -> dict:
+    t0 = time.perf_counter()
+    env = make_env(name, render=render)
+    build = time.perf_counter() - t0
+    pol = ExpertReplay(env)
+    env.instances.prefetch(env.instance_seed, range(episodes + 1))
+    rollout(env, pol, seed=episodes)  # warm-up, not counted
+    acc = defaultdict(lambda: [0.0, 0.0])
+    _timed(env, "_apply_ik", acc, "ik")
+    if env.twin is not None:
+        _timed(env.twin, "step", acc, "physics")
+    if env.renderer is not None:
+        _timed(env.renderer, "render_frame", acc, "render")
+    _timed(env, "_outcome", acc, "success")
+    steps, wall, cpu, succ = 0, 0.0, 0.0, 0
+    for k in range(episodes):
+        w0, c0 = time.perf_counter(), time.process_time()
+        r = rollout(env, pol, seed=k)
+        wall += r["env_s"]
+        cpu += time.process_time() - c0
+        steps += r["steps"]
+        succ += bool(r["info"]["success"])
+    out = {"example": name, "render": render, "steps": steps, "s_per_step": wall / steps,
+           "cpu_s_per_step": cpu / steps, "build_s": build, "successes": succ, "episodes": episodes,
+           "parts": {k: (v[0] / steps, v[1] / steps) for k, v in acc.items()}}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", nargs="+", default=["push-pick-place", "sweep", "write-a"])
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--no-render-only", action="store_true", help="skip the rendered configuration")
+    a = ap.parse_args(argv)
+    rows = []
+    for name in a.examples:
+        for render in ([False] if a.no_render_only else [False, True]):
+            r = measure(name, render, a.episodes)
+            rows.append(r)
+            parts = ", ".join(f"{k} {v[0] * 1e3:.1f} ms" for k, v in sorted(r["parts"].items()))
+            print(f"{name:16s} render={'yes' if render else 'no ':3s} {r['steps']:4d} steps: "
+                  f"{r['s_per_step'] * 1e3:6.1f} ms/step wall, {r['cpu_s_per_step'] * 1e3:6.1f} CPU-ms/step "
+                  f"({0.1 / r['s_per_step']:.1f}x real time at 10 Hz); {parts}; "
+                  f"expert replay {r['successes']}/{r['episodes']}; env built in {r['build_s']:.1f} s", flush=True)
+    print(f"load average {os.getloadavg()[0]:.1f} ({os.cpu_count()} CPUs)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
