@@ -144,14 +144,15 @@ def test_unreachable_targets_are_clipped_and_counted():
     for _ in range(30):
         obs, r, term, trunc, info = env.step(a)
     assert info["ik_clips"] + info["speed_clips"] > 0
-    # where the arm went is where the observation says: the FK of the observed joints
+    # where the arm went is where the observation says: the FK of the observed joints, the
+    # Spot's hand in its body frame
     from fte.robot import tool_poses
 
     q = obs["lowdim_joint_states"][:env.robot.n].astype(np.float64)
-    m = tool_poses(env.robot, q, float(obs["lowdim_ee_states"][9]))
+    m = env.instances.conventions.ee_from_tool_matrices(tool_poses(env.robot, q))
     assert np.abs(m[:3, 3] - obs["lowdim_ee_states"][:3]).max() < 1e-5
-    base = env.robot.task_from_base[:3, 3]
-    assert np.linalg.norm(obs["lowdim_ee_states"][:3] - base) < 1.5  # within the arm's reach, not 4 m away
+    assert env.instances.conventions.frame == "body"
+    assert np.linalg.norm(obs["lowdim_ee_states"][:3]) < 1.5  # within the arm's reach of its base, not 4 m away
 
 
 # -- the replay test: stored actions reproduce the stored observations ----------------------------
@@ -187,14 +188,9 @@ def _replay(env, z, e: int, ends):
 
 
 def _check_lowdim(env, data, got):
-    n = env.robot.n
     assert np.abs(got["lowdim_ee_states"][:, :3] - data["lowdim_ee_states"][:, :3]).max() < 1e-3  # 1 mm
     assert np.abs(got["lowdim_ee_states"][:, 3:] - data["lowdim_ee_states"][:, 3:]).max() < 1e-3
-    assert np.abs(got["lowdim_joint_states"][:, :n] - data["lowdim_joint_states"][:, :n]).max() < 1e-3  # 1 mrad
-    # the gripper joint: the robot's map of the stored gripper value (the stored column is the
-    # linear interpolation of the full-rate joint, the stored gripper a zero-order hold)
-    gj = env.robot.gripper_joint_value(data["lowdim_ee_states"][:, 9])
-    assert np.abs(got["lowdim_joint_states"][:, n] - gj).max() < 1e-5
+    assert np.abs(got["lowdim_joint_states"] - data["lowdim_joint_states"]).max() < 1e-3  # 1 mrad
     static = [nm for nm in env.cfg.objects if env.cfg.objects[nm].role not in ("manipulated", "target")]
     for nm in static:
         assert np.abs(got[f"lowdim_object_{nm}"] - data[f"lowdim_object_{nm}"]).max() < 1e-3

@@ -140,8 +140,7 @@ class TaskEnv(gym.Env):
         if self.robot is not None:
             jn = tuple(self.robot.arm_joints) + tuple(self.robot.options.gripper_joints)
         objects = tuple(cfg.objects) if observe_objects else ()
-        self.layout = ObsLayout(rot6d=cfg.output.rot6d, action=cfg.output.action, joint_names=jn,
-                                object_names=objects, camera_keys=keys, image_shape=shape)
+        self.layout = self.instances.layout(joint_names=jn, object_names=objects, camera_keys=keys, image_shape=shape)
         lim = None
         if self.robot is not None:
             r = self.robot
@@ -347,10 +346,17 @@ class TaskEnv(gym.Env):
         return info
 
     def render(self):
-        """The cameras of the current step side by side, (H, W * cameras, 3) uint8
+        """The cameras of the current step side by side, (H, W * cameras, 3) uint8 RGB
         (``render_mode="rgb_array"``)."""
         if self.render_mode != "rgb_array":
             return None
+        return self.camera_frame()
+
+    def camera_frame(self) -> np.ndarray:
+        """The cameras of the current step side by side, (H, W * cameras, 3) uint8 RGB (for
+        videos; rendered now when this step has no images yet)."""
+        if self.renderer is None:
+            raise FteError(f"{self.cfg.name}: no cameras are rendered (render=False and no render_mode)")
         if not self._last_images:
             self._last_images = self._images()
         return np.concatenate(list(self._last_images.values()), axis=1)

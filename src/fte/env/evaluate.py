@@ -107,8 +107,7 @@ def evaluate_policy(env, policy, episodes: int, seed: int = 0, *, n_obs_steps: i
         grab = None
         if video_dir is not None:
             def grab(obs, info, frames=frames):
-                frames.append(e.render() if e.render_mode == "rgb_array" else
-                              np.concatenate([obs[f"rgb_{c}"] for c in e.layout.camera_keys], axis=1))
+                frames.append(e.camera_frame())  # RGB, whatever order the observations store
         t0 = time.perf_counter()
         r = rollout(e, policy, seed=idx, n_obs_steps=n_obs_steps, n_action_steps=n_action_steps, on_step=grab)
         rec = _episode_record(k, idx, r, time.perf_counter() - t0)

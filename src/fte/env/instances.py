@@ -83,7 +83,7 @@ class Reference:
     arm_q : (T, n) rad or None
         The arm joints alone.
     actions : (T, 10) float32
-        The stored actions (``output.action`` / ``output.rot6d`` layout).
+        The stored actions (``output.action`` / ``output.rot6d`` layout, the files' conventions).
     bounds : (K + 1,) int
         Segment boundaries at the stored samples.
     object_poses : dict name -> (T, 4, 4)
@@ -149,7 +149,20 @@ class Instances:
             from ..task.robot import task_robot
 
             self.robot = _robot_of(cfg, task_robot)
+        from ..task.robot import task_conventions
+
+        #: How the task's files store poses and the gripper (the robot's conventions).
+        self.conventions = task_conventions(cfg, self.robot)
         self._cache: dict = {}
+
+    def layout(self, **kw):
+        """The task's :class:`fte.env.spaces.ObsLayout` (its output layouts and conventions);
+        keyword arguments set the rest."""
+        from .spaces import ObsLayout
+
+        oc = self.cfg.output
+        return ObsLayout(rot6d=oc.rot6d, action=oc.action, conventions=self.conventions, robot=self.robot,
+                         channel_order=oc.channel_order, **kw)
 
     @property
     def rate_hz(self) -> float:
@@ -208,6 +221,9 @@ class Instances:
 
             rig = camera_rig(cfg)
         attempts = res.perturbations.attempt
+        from .spaces import file_states
+
+        lay = self.layout()
         for i in range(b.n):
             idx = int(res.perturbations.index[i])
             jq = None if arm_q is None else np.asarray(arm_q[i], dtype=np.float64)
@@ -217,7 +233,9 @@ class Instances:
             if names:
                 oa = resample_poses(b.t[i], np.stack([xyzw[nm][i] for nm in names], axis=1), tr)
                 objs = {nm: _mats(oa[:, j]) for j, nm in enumerate(names)}
-            ep = Episode(t=tr, eef_pos=pr, eef_quat_xyzw=qr, gripper=gr, rot6d=cfg.output.rot6d,
+            # the stored actions: of the path in the files' conventions, as the writers compute them
+            fp, fq, fg = file_states(lay, pr, qr, gr, jr)
+            ep = Episode(t=tr, eef_pos=fp, eef_quat_xyzw=fq, gripper=fg, rot6d=cfg.output.rot6d,
                          action_kind=cfg.output.action)
             pert = None
             if rig is not None:

@@ -1,18 +1,24 @@
-"""The environment's observations and actions, in the datasets' layouts.
+"""The environment's observations and actions, in the datasets' layouts and conventions.
 
 This module is the one place that maps the environment's internal state (fte's frames: the
-task-frame tool pose, the gripper 0 = open .. 1 = closed, the arm joints) to what the datasets
-store, and a stored-layout action back to an internal target. :func:`observation` builds every
-observation the environment returns; :func:`target_from_action` decodes every action it is given.
-Both use the dataset writers' own conversions (:mod:`fte.io.actions`), so an observation is a row
-of ``dataset.zarr`` and a stored action row is a valid action.
+task-frame tool pose, the gripper 0 = open .. 1 = closed, the arm and gripper joints) to what the
+datasets store, and a stored-layout action back to an internal target. :func:`file_states` is the
+conversion (the writers' own: with a robot, :func:`fte.robot.conventions.stored_ee_states`, the
+forward kinematics of the stored end-effector frame in the stored frame and the finger joint's
+gripper value; without one :class:`fte.io.conventions.Conventions`); :func:`observation` builds
+every observation the environment returns from it, and :func:`target_from_action` decodes every
+action it is given (:mod:`fte.io.actions` layouts, then the conventions back to fte's frames). So
+an observation is a row of ``dataset.zarr`` and a stored action row is a valid action.
 
 Keys (``dataset.zarr``'s ``data/`` arrays, one sample each):
 
-- ``lowdim_ee_states`` (10,) float32: ``[eef_pos (3), rot6d(R) (6), gripper (1)]``;
+- ``lowdim_ee_states`` (10,) float32: ``[eef_pos (3), rot6d(R) (6), gripper (1)]`` in the stored
+  frame, end-effector frame and gripper value (the Spot: the ``hand`` in ``body``, open fraction);
 - ``lowdim_joint_states`` (J,) float32: arm then gripper joints, rad (with a robot);
-- ``lowdim_object_<name>`` (7,) float32: ``[x, y, z, qx, qy, qz, qw]`` of every task object;
-- ``rgb_<key>`` (H, W, 3) uint8, RGB, per camera (when rendering).
+- ``lowdim_object_<name>`` (7,) float32: ``[x, y, z, qx, qy, qz, qw]`` of every task object, in
+  the stored frame;
+- ``rgb_<key>`` (H, W, 3) uint8 per camera (when rendering), in ``output.channel_order`` (the
+  examples: BGR, as their dataset.zarr).
 """
 
 from __future__ import annotations
@@ -24,11 +30,12 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FteError
 from ..io.actions import ACTION_DIM, STATE_DIM, rot6d_decode, states_from_poses
+from ..io.conventions import FTE_CONVENTIONS, Conventions
 
-__all__ = ["ObsLayout", "observation", "target_from_action", "observation_space", "action_space"]
+__all__ = ["ObsLayout", "file_states", "observation", "target_from_action", "observation_space", "action_space"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ObsLayout:
     """What an observation holds and in which layout.
 
@@ -43,6 +50,12 @@ class ObsLayout:
     camera_keys : tuple of str
         ``rgb_<key>`` per rendered camera (empty: rendering off).
     image_shape : (H, W) or None
+    conventions : Conventions
+        The stored frames and gripper value (:func:`fte.task.robot.task_conventions`).
+    robot : fte.robot.Robot or None
+        With a robot, stored poses are the forward kinematics of the stored joints (as the writers).
+    channel_order : {"rgb", "bgr"}
+        Of the images (``output.channel_order``).
     """
 
     rot6d: str = "columns"
@@ -51,6 +64,33 @@ class ObsLayout:
     object_names: tuple[str, ...] = ()
     camera_keys: tuple[str, ...] = ()
     image_shape: tuple[int, int] | None = None
+    conventions: Conventions = FTE_CONVENTIONS
+    robot: object = None
+    channel_order: str = "rgb"
+
+
+def file_states(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: np.ndarray,
+                joints: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fte's tool path to the stored end-effector path, as the dataset writers convert it.
+
+    Parameters
+    ----------
+    layout : ObsLayout
+    pos : (T, 3) m task frame, quat_xyzw : (T, 4), gripper : (T,) 0 open .. 1 closed
+    joints : (T, J) rad, optional
+        Arm then gripper joints; with a robot the stored pose and gripper come from them.
+
+    Returns
+    -------
+    pos (T, 3) m, quat_xyzw (T, 4), gripper (T,) in the stored frames and gripper value
+    """
+    conv = layout.conventions
+    if joints is not None and layout.robot is not None:
+        from ..robot.conventions import stored_ee_states
+
+        return stored_ee_states(layout.robot, conv, np.asarray(joints, dtype=np.float64))
+    p, q = conv.poses_to_file(np.asarray(pos, dtype=np.float64), np.asarray(quat_xyzw, dtype=np.float64))
+    return p, q, conv.gripper_to_file(np.asarray(gripper, dtype=np.float64))
 
 
 def observation(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: float,
@@ -66,28 +106,33 @@ def observation(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripp
     gripper : float
         fte's gripper value, 0 open .. 1 closed.
     joints : (J,) rad, optional
-        Arm then gripper joints (with a robot).
+        Arm then gripper joints (with a robot): the stored pose and gripper value are computed
+        from them, as the writers do.
     objects : dict name -> (4, 4), optional
         ``world_from_object`` of the observed objects, task frame.
     images : dict key -> (H, W, 3) uint8, optional
-        Per camera key, RGB.
+        Per camera key, RGB as rendered (stored in ``layout.channel_order``).
 
     Returns
     -------
     dict key -> array (see the module docstring)
     """
-    out = {"lowdim_ee_states": states_from_poses(np.asarray(pos, dtype=np.float64)[None],
-                                                 np.asarray(quat_xyzw, dtype=np.float64)[None],
-                                                 np.array([float(gripper)]), rot6d=layout.rot6d)[0]}
+    jq = None if joints is None else np.asarray(joints, dtype=np.float64)[None]
+    p, q, g = file_states(layout, np.asarray(pos, dtype=np.float64)[None], np.asarray(quat_xyzw, dtype=np.float64)[None],
+                          np.array([float(gripper)]), jq)
+    out = {"lowdim_ee_states": states_from_poses(p, q, g, rot6d=layout.rot6d)[0]}
     if layout.joint_names:
         out["lowdim_joint_states"] = np.asarray(joints, dtype=np.float32).reshape(len(layout.joint_names))
     if layout.object_names:
         m = np.stack([np.asarray(objects[nm], dtype=np.float64) for nm in layout.object_names])
-        xyzw = np.concatenate([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat()], axis=1).astype(np.float32)
+        xyzw = np.concatenate([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat()], axis=1)
+        xyzw = layout.conventions.objects_to_file(xyzw).astype(np.float32)
         for j, nm in enumerate(layout.object_names):
             out[f"lowdim_object_{nm}"] = xyzw[j]
+    bgr = layout.channel_order == "bgr"
     for k in layout.camera_keys:
-        out[f"rgb_{k}"] = np.asarray(images[k], dtype=np.uint8)
+        im = np.asarray(images[k], dtype=np.uint8)
+        out[f"rgb_{k}"] = np.ascontiguousarray(im[..., ::-1]) if bgr else im
     return out
 
 
@@ -104,11 +149,12 @@ def target_from_action(layout: ObsLayout, action, pos: np.ndarray, quat_xyzw: np
         gripper_{t+1}]``. The 6D part is decoded by Gram-Schmidt (any two independent 3-vectors
         give a rotation).
     pos : (3,) m, quat_xyzw : (4,)
-        The current tool pose (task frame).
+        The current tool pose (fte's, task frame); a ``delta`` action is applied to its stored
+        form (what the observation says), the target converted back to fte's frames.
 
     Returns
     -------
-    pos (3,) m, quat_xyzw (4,), gripper (0 open .. 1 closed, clipped)
+    pos (3,) m task frame, quat_xyzw (4,) fte tool, gripper (0 open .. 1 closed, clipped)
 
     Raises
     ------
@@ -124,15 +170,17 @@ def target_from_action(layout: ObsLayout, action, pos: np.ndarray, quat_xyzw: np
     v1, v2 = r6[:3], r6[3:]
     if np.linalg.norm(v1) < 1e-9 or np.linalg.norm(np.cross(v1, v2)) < 1e-9 * max(np.linalg.norm(v2), 1e-9):
         raise FteError(f"action: the rot6d part {r6.tolist()} does not define a rotation (parallel or zero vectors)")
+    conv = layout.conventions
     m = rot6d_decode(r6[None], layout.rot6d)[0]
     if layout.action == "delta":
-        r0 = Rotation.from_quat(np.asarray(quat_xyzw, dtype=np.float64)).as_matrix()
-        p1 = np.asarray(pos, dtype=np.float64) + a[:3]
-        m = r0 @ m
+        p0, q0 = conv.poses_to_file(np.asarray(pos, dtype=np.float64), np.asarray(quat_xyzw, dtype=np.float64))
+        p1 = p0 + a[:3]
+        m = Rotation.from_quat(q0).as_matrix() @ m
     else:
         p1 = a[:3].copy()
-    q1 = Rotation.from_matrix(m).as_quat()
-    return p1, q1, float(np.clip(a[9], 0.0, 1.0))
+    p1, q1 = conv.poses_from_file(p1, Rotation.from_matrix(m).as_quat())
+    g = float(np.clip(conv.gripper_from_file(np.array(a[9])), 0.0, 1.0))
+    return p1, q1, g
 
 
 #: Bound of observed positions, m (the range fte writes poses in, ``fte.task.preflight``).
