@@ -25,14 +25,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-import gymnasium as gym
-
 from ..errors import FteError
+from ..extras import require
 from .instances import Instances, Reference, heldout_seed, load_task
 from .outcome import clip_bounds, episode_outcome
 from .spaces import ObsLayout, action_space, observation, observation_space, target_from_action
 
 __all__ = ["TaskEnv", "HORIZON_FACTOR"]
+
+gym = require("gymnasium", "env", "the closed-loop environments (fte.env)")
 
 #: Default episode length: this many times the instance's synthesized demo (a policy may be
 #: slower than the demos it learnt from), in control steps.
