@@ -103,6 +103,10 @@ def test_registered_ids():
     for env_id, example in ENV_IDS.items():
         spec = gym.spec(env_id)
         assert spec.kwargs["task"] == example
+    env = gym.make("fte/WriteA-v0", render=False)  # through gymnasium's wrappers
+    obs, _ = env.reset(seed=1)
+    r = rollout(env, ExpertReplay(env), seed=1)
+    assert r["info"]["success"] and r["info"]["instance_index"] == 1
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
