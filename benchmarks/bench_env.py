@@ -9,7 +9,12 @@ the physics twin, rendering, observation, success), its parts, and the real-time
 the control period (0.1 s at 10 Hz). The first episode of each environment is a warm-up (numba
 kernels, caches) and is not counted.
 
-Run: ``python benchmarks/bench_env.py [--examples push-pick-place sweep write-a] [--episodes 3]``
+With ``--noise``: the noisy expert replay's success rate on ``--noise-episodes`` held-out
+instances of each example per noise level (Gaussian noise per step on the actions' positions,
+``fte.env.policies.NoisyReplay``), without rendering.
+
+Run: ``python benchmarks/bench_env.py [--examples push-pick-place sweep write-a] [--episodes 3]
+[--noise 0 0.003 0.006 0.012 --noise-episodes 30]``
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from fte.env import make_env  # noqa: E402
-from fte.env.policies import ExpertReplay, rollout  # noqa: E402
+from fte.env.evaluate import evaluate_policy, wilson_interval  # noqa: E402
+from fte.env.policies import ExpertReplay, NoisyReplay, rollout  # noqa: E402
 
 
 def _timed(obj, name: str, acc: dict, key: str):
@@ -76,7 +82,23 @@ def main(argv=None) -> int:
     ap.add_argument("--examples", nargs="+", default=["push-pick-place", "sweep", "write-a"])
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--no-render-only", action="store_true", help="skip the rendered configuration")
+    ap.add_argument("--noise", type=float, nargs="+", help="noise levels (m per step) of the noisy replay")
+    ap.add_argument("--noise-episodes", type=int, default=30)
+    ap.add_argument("--no-speed", action="store_true", help="only the noisy replay")
     a = ap.parse_args(argv)
+    if a.noise:
+        for name in a.examples:
+            env = make_env(name, render=False)
+            cells = []
+            for nz in a.noise:
+                ev = evaluate_policy(env, NoisyReplay(env, noise_m=nz, seed=1), a.noise_episodes, 0)
+                s = ev["summary"]
+                lo, hi = wilson_interval(s["successes"], s["episodes"])
+                extra = f", writing error {s['writing_error']['mean']:.3f}" if "writing_error" in s else ""
+                cells.append(f"{nz * 1e3:g} mm: {s['successes']}/{s['episodes']} ({lo:.0%}-{hi:.0%}{extra})")
+            print(f"{name:16s} noisy replay: " + "; ".join(cells), flush=True)
+    if a.no_speed:
+        return 0
     rows = []
     for name in a.examples:
         for render in ([False] if a.no_render_only else [False, True]):

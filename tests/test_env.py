@@ -224,17 +224,25 @@ def test_replay_reproduces_the_stored_rendered_dataset(name, tmp_path):
         data, got, info = _replay(env, z, e, ends)
         _check_lowdim(env, data, got)
         assert info["success"] == ok[e] is True
-        # the scene camera: the same images wherever the objects are where the data has them
+        # the images: the same wherever the objects are where the data has them (before the
+        # first object is off) and the gripper holds still (the stored frames draw the fingers at
+        # the zero-order-hold gripper value, the stored state at the interpolated joint's)
         first_move = len(data["action"])
-        for nm in env.plan.manipulated:
+        for nm in env.cfg.objects:  # the manipulated ones, and a bowl settling in the twin
             d = np.linalg.norm(got[f"lowdim_object_{nm}"][:, :3] - data[f"lowdim_object_{nm}"][:, :3], axis=1)
-            moved = np.flatnonzero(d > 1e-3)
+            moved = np.flatnonzero(d > 5e-5)  # 0.05 mm: a box edge 5 cm from the wrist camera
             if len(moved):
                 first_move = min(first_move, int(moved[0]))
+        g = data["lowdim_ee_states"][:, 9]
+        dg = np.abs(np.diff(g)) > 1e-6
+        steady = ~(np.concatenate([[False], dg]) | np.concatenate([dg, [False]]))
+        frames = np.flatnonzero(steady[:first_move])
+        assert len(frames) > 20
         for k in keys:
-            ps = [_psnr(got[k][j], data[k][j]) for j in range(len(data[k]))]
-            assert min(ps[:first_move]) >= 40.0, (k, min(ps[:first_move]))
-        assert np.mean([_psnr(got[keys[0]][j], data[keys[0]][j]) for j in range(len(data[keys[0]]))]) >= 40.0
+            ps = [_psnr(got[k][j], data[k][j]) for j in frames]
+            assert min(ps) >= 40.0, (k, min(ps))
+        scene = [_psnr(got[keys[0]][j], data[keys[0]][j]) for j in np.flatnonzero(steady)]
+        assert np.mean(scene) >= 40.0, np.mean(scene)
 
 
 # -- reference policies ---------------------------------------------------------------------------
