@@ -66,7 +66,7 @@ def test_observation_is_a_dataset_row():
     for rot6d, r6 in (("columns", [R[0, 0], R[1, 0], R[2, 0], R[0, 1], R[1, 1], R[2, 1]]),
                       ("rows", [R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2]])):
         lay = ObsLayout(rot6d=rot6d, joint_names=("a", "b"), object_names=("box",), camera_keys=("images_0",),
-                        image_shape=(2, 3))
+                        image_shape={"images_0": (2, 3)})
         o = observation(lay, [1.0, 2.0, 3.0], q, 0.25, np.array([0.1, 0.2]), {"box": obj},
                         {"images_0": np.full((2, 3, 3), 7, np.uint8)})
         np.testing.assert_allclose(o["lowdim_ee_states"], [1, 2, 3, *r6, 0.25], atol=1e-6)

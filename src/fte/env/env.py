@@ -131,7 +131,8 @@ class TaskEnv(gym.Env):
             self.renderer = demo_renderer(cfg, self.scene, robot=self.robot if render_robot(cfg) else None)
             key_of = dict(zip((c.name for c in cfg.cameras), cfg.camera_keys))
             keys = tuple(key_of[c] for c in self.renderer.camera_names) if do_render else ()
-            shape = (cfg.cameras[0].height, cfg.cameras[0].width)
+            rig = self.renderer.rig
+            shape = {key_of[c.name]: tuple(rig.size_of(i)[::-1]) for i, c in enumerate(rig.cameras)}
         if objects not in ("physics", "kinematic"):
             raise FteError(f"objects: expected 'physics' or 'kinematic', got {objects!r}")
         self.objects = objects
@@ -194,7 +195,13 @@ class TaskEnv(gym.Env):
         m = _pose(self._pos, self._quat)
         movable = {nm: p for nm, p in self._poses_now.items() if nm in self.renderer.movable}
         jq = None if self.robot is None else self._joints_of(self._q, self._g)
-        imgs = self.renderer.render_frame(m, self._g, movable, self._ref.camera_perturbation, self._jitter, joints=jq)
+        rig = self.renderer.rig
+        links = None
+        if any(rig.link_of(i) is not None for i in range(len(rig.cameras))):  # cameras on the arm's links
+            links = [None if rig.link_of(i) is None else
+                     np.asarray(rig.link_of(i).poses(jq[None], np.array([self._g])))[0] for i in range(len(rig.cameras))]
+        imgs = self.renderer.render_frame(m, self._g, movable, self._ref.camera_perturbation, self._jitter, joints=jq,
+                                          link_poses=links)
         key_of = dict(zip((c.name for c in self.cfg.cameras), self.cfg.camera_keys))
         return {key_of[c]: im for c, im in zip(self.renderer.camera_names, imgs)}
 

@@ -219,7 +219,7 @@ class Instances:
         if cfg.cameras:
             from ..task.render import camera_rig
 
-            rig = camera_rig(cfg)
+            rig = camera_rig(cfg, self.robot)
         attempts = res.perturbations.attempt
         from .spaces import file_states
 

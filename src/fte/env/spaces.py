@@ -49,7 +49,8 @@ class ObsLayout:
         The objects whose poses are observed (``lowdim_object_<name>``).
     camera_keys : tuple of str
         ``rgb_<key>`` per rendered camera (empty: rendering off).
-    image_shape : (H, W) or None
+    image_shape : dict key -> (H, W), or None
+        Each camera's stored image size.
     conventions : Conventions
         The stored frames and gripper value (:func:`fte.task.robot.task_conventions`).
     robot : fte.robot.Robot or None
@@ -63,7 +64,7 @@ class ObsLayout:
     joint_names: tuple[str, ...] = ()
     object_names: tuple[str, ...] = ()
     camera_keys: tuple[str, ...] = ()
-    image_shape: tuple[int, int] | None = None
+    image_shape: dict | None = None
     conventions: Conventions = FTE_CONVENTIONS
     robot: object = None
     channel_order: str = "rgb"
@@ -207,7 +208,7 @@ def observation_space(layout: ObsLayout, joint_limits: tuple | None = None):
         d[f"lowdim_object_{nm}"] = spaces.Box(np.array([-b] * 3 + [-1.0] * 4, np.float32),
                                               np.array([b] * 3 + [1.0] * 4, np.float32), dtype=np.float32)
     for k in layout.camera_keys:
-        h, w = layout.image_shape
+        h, w = layout.image_shape[k]
         d[f"rgb_{k}"] = spaces.Box(0, 255, (h, w, 3), np.uint8)
     return spaces.Dict(d)
 
