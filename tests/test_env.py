@@ -126,7 +126,7 @@ def test_gymnasium_checker_passes_with_images(name):
     env = make_env(name, render=True, render_mode="rgb_array")
     check_env(env)
     keys = [k for k in env.observation_space.spaces if k.startswith("rgb_")]
-    assert keys == [f"rgb_{k}" for k in env.cfg.camera_keys]
+    assert sorted(keys) == sorted(f"rgb_{k}" for k in env.cfg.camera_keys)
 
 
 def test_instances_are_held_out_and_reproducible():
