@@ -93,6 +93,7 @@ def _iou(g, cam, ref):
     return (sil & ref).sum() / (sil | ref).sum()
 
 
+@pytest.mark.slow  # an image check of the surface; in CI's slow pass (the default suite's time)
 # Cameras 0.6-0.7 m from the arm (the arm 25-40 px thick), the default 4 mm discs (1.6 px there).
 @pytest.mark.parametrize("q, grip, view", [
     ((0.0, -1.2, 1.9, 0.0, 0.9, 1.5708), 0.0, (0.9, -1.1, 0.7)),
@@ -178,6 +179,7 @@ def _point_triangle_distance(q, T):
     return np.where(inside, np.abs(h), np.minimum(np.minimum(seg(a, b), seg(b, c)), seg(c, a)))
 
 
+@pytest.mark.slow  # an image check of the surface; in CI's slow pass (the default suite's time)
 def test_discs_sit_inset_under_the_surface_and_short_of_the_wall_behind():
     sp = 0.008
     r = load_robot(spot_arm_options())
@@ -331,6 +333,7 @@ def _close_up(r, q, grip, links, view, dist):
     return Camera.look_at(target + dist * d / np.linalg.norm(d), target, width=W, height=H, fov_y=np.deg2rad(50))
 
 
+@pytest.mark.slow  # an image check of the surface; in CI's slow pass (the default suite's time)
 @pytest.mark.parametrize("view", [(0.9, -1.1, 0.7), (0.2, 1.2, 0.9)])
 def test_the_spot_arms_colours_have_no_speckle(view):
     """The forearm and wrist 0.45 m away, unshaded: no pixel stands out from its 5x5 neighbourhood
@@ -382,6 +385,7 @@ def test_dae_meshes_read_as_pycollada_reads_them():
     assert {(1.0, 1.0, 1.0), (0.25, 0.25, 0.25), (1.0, 0.0, 0.0)} <= colours  # white, dark grey, a red mark
 
 
+@pytest.mark.slow  # an image check of the surface; in CI's slow pass (the default suite's time)
 def test_the_panda_renders_in_its_mesh_colours():
     """Rendered unshaded, the Panda's pixels have the colour of the mesh face a z-buffer sees there
     (white body, dark grey joints and hand; it rendered in the URDF's white everywhere before)."""
