@@ -407,7 +407,8 @@ def test_kill_after_the_first_shard_then_resume(tmp_path):
     r = _fte(*args, "--out", out, "--resume")
     assert r.returncode == 0, r.stderr
     a, b = read_outputs(ref), read_outputs(out)
-    assert a["dataset.zarr"]["data/rgb_images_0"].shape == (sum(a["dataset.zarr"]["meta/episode_ends"][-1:]), 48, 64, 3)
+    key = cam.get("key", "images_0")  # the examples' scene camera keeps its own key (images_1)
+    assert a["dataset.zarr"][f"data/rgb_{key}"].shape == (sum(a["dataset.zarr"]["meta/episode_ends"][-1:]), 48, 64, 3)
     assert differences(a, b) == []
 
 
