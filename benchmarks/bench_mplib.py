@@ -109,7 +109,8 @@ def main(argv=None) -> int:
                          "collision-free start and goal configurations whose straight line collides")
     a = ap.parse_args(argv)
 
-    from fte.baselines.mplib import MplibOptions, _Checker, _plan_demo, build_joint_world, start_configuration
+    from fte.baselines.mplib import MplibOptions, _Checker, _plan_demo, build_joint_world
+    from fte.joint_space import start_configuration
     from fte.baselines.planner import _ompl
     from fte.config import load_config
     from fte.examples import write_example
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
     robot = task_robot(cfg)
     links = tuple(f.name for f in robot.model.frames)
     opts = MplibOptions(table_free_links=links, seed=0)  # no table for either planner
-    world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, demo), opts)
+    world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, demo)[0], opts)
     bodies = world.body_names
     active = segment_obstacles(plan, model, bodies)[0]
     k_n = model.n_segments

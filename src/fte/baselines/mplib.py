@@ -70,7 +70,7 @@ from ..robot.kinematics import _chain_args, fk_all
 from ..rotations import fix_quat_signs_batch
 from .planner import _ompl, _query_seed, min_jerk
 
-__all__ = ["MplibOptions", "JointWorld", "build_joint_world", "start_configuration", "synthesize_mplib",
+__all__ = ["MplibOptions", "JointWorld", "build_joint_world", "synthesize_mplib",
            "keyframe_indices"]
 
 #: Why a segment has no planned path (``extras["plan_failure"]`` codes; 0: planned).
@@ -264,17 +264,6 @@ def _self_pairs(robot, samples: int) -> tuple[tuple[int, int], ...]:
             count += hits(rng.uniform(lo, hi))
         keep &= (count > 0) & (count < samples)
     return tuple(p for p, k in zip(cand, keep) if k)
-
-
-def start_configuration(robot, expert) -> np.ndarray:
-    """The expert's recorded joints at its first sample (clipped to the limits), else IK of its
-    first pose: the start of every demo (as :func:`fte.joint_space.start_configuration`)."""
-    from ..robot import ik_first_pose, q0_from_demo
-
-    q0 = q0_from_demo(robot, expert)
-    if q0 is not None:
-        return np.clip(q0, robot.lower, robot.upper)
-    return ik_first_pose(robot, expert.pos[:1], expert.quat_xyzw[:1]).q[0, 0]
 
 
 def build_joint_world(robot, twin, q0: np.ndarray, options: MplibOptions = MplibOptions(),

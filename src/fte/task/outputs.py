@@ -172,7 +172,7 @@ def _frame_progress(bar, i: int, n: int):
 
 
 def dp_zarr_writer(cfg: TaskConfig, path: Path, cams: tuple[str, ...], shape, has_joints: bool,
-                   joint_names: tuple[str, ...]):
+                   joint_names: tuple[str, ...], conventions=None):
     """The :class:`~fte.io.zarr_dp.DPZarrWriter` of a task's run (also the merge's of a sharded run)."""
     from ..io.image_codecs import image_compressor
     from ..io.zarr_dp import DPZarrWriter
@@ -182,12 +182,13 @@ def dp_zarr_writer(cfg: TaskConfig, path: Path, cams: tuple[str, ...], shape, ha
     return DPZarrWriter(path, cameras=cams, camera_keys=tuple(key_of[c] for c in cams), image_shape=shape,
                         has_joints=has_joints, joint_names=joint_names or None,
                         image_compressor=image_compressor(oc.image_codec, oc.image_quality) if cams else None,
-                        attrs={"fte_task": cfg.name, "fte_conventions": task_conventions(cfg).record()},
+                        attrs={"fte_task": cfg.name,
+                               "fte_conventions": (conventions or task_conventions(cfg)).record()},
                         channel_order=oc.channel_order)
 
 
 def lerobot_writer(cfg: TaskConfig, root: Path, cams: tuple[str, ...], shape, has_joints: bool,
-                   joint_names: tuple[str, ...]):
+                   joint_names: tuple[str, ...], conventions=None):
     """The :class:`~fte.io.lerobot.LeRobotWriter` of a task's run (also the merge's of a sharded run)."""
     from ..io.lerobot import LeRobotWriter
 
@@ -198,7 +199,7 @@ def lerobot_writer(cfg: TaskConfig, root: Path, cams: tuple[str, ...], shape, ha
     return LeRobotWriter(root, fps=int(round(rate)), cameras=cams, camera_keys=tuple(key_of[c] for c in cams),
                          image_shape=shape, default_task=cfg.output.task_text or cfg.description or cfg.name,
                          codec=cfg.output.lerobot_codec, has_joints=has_joints, joint_names=joint_names or None,
-                         extra_meta={"conventions": task_conventions(cfg).record()})
+                         extra_meta={"conventions": (conventions or task_conventions(cfg)).record()})
 
 
 def _stage(stack: contextlib.ExitStack, writer, staged: list | None):
@@ -300,11 +301,12 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             raise FteError("datasets need all cameras at one image size; give every camera the same width/height")
         zw = lw = None
         if "dp-zarr" in plan.formats:
-            zw = _stage(stack, dp_zarr_writer(cfg, out / "dataset.zarr", cams, shape, arm_q is not None, joint_names),
+            zw = _stage(stack, dp_zarr_writer(cfg, out / "dataset.zarr", cams, shape, arm_q is not None, joint_names,
+                                              fc),
                         staged)
             info["dp_zarr"] = out / "dataset.zarr"
         if "lerobot" in plan.formats and "lerobot" not in plan.defer:
-            lw = _stage(stack, lerobot_writer(cfg, out / "lerobot", cams, shape, arm_q is not None, joint_names),
+            lw = _stage(stack, lerobot_writer(cfg, out / "lerobot", cams, shape, arm_q is not None, joint_names, fc),
                         staged)
             info["lerobot"] = out / "lerobot"
         offset = 0

@@ -73,12 +73,13 @@ def joint_world_factory(cfg: TaskConfig):
         akey = tuple((int(k), nm, np.asarray(m, np.float64).tobytes()) for k, nm, m in attachments)
         if last[0] is not None and all(a is b for a, b in zip(last[0], key)) and last[2] == akey:
             return last[1]
-        from ..baselines.mplib import build_joint_world, start_configuration
+        from ..baselines.mplib import build_joint_world
+        from ..joint_space import start_configuration
         from .robot import task_robot
         from .twin import twin_scene
 
         robot = task_robot(cfg)
-        world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, expert), cfg.mplib,
+        world = build_joint_world(robot, twin_scene(cfg, scene), start_configuration(robot, expert)[0], cfg.mplib,
                                   attachments=tuple(attachments))
         last[:] = [key, world, akey]
         return world
