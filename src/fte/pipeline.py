@@ -346,7 +346,7 @@ def synth_range(spec: RunSpec, ctx, start: int, stop: int, out_dir: Path, *, sta
     oplan = OutputPlan(out_dir=Path(out_dir), formats=spec.formats, render=spec.render,
                        include_expert=spec.keep_expert and start == 0, method=spec.method, renderer=spec.renderer,
                        total_demos=spec.n, defer=defer, demo_attrs=_both(robot_attrs, task_attrs),
-                       object_motion=motion, **fields_)
+                       object_motion=motion, twin=twin if motion is not None else None, **fields_)
     fmts = spec.formats
     with rep.stage("writing demos.h5" + (" with rendered images" if spec.render else "")
                    + (f" and {', '.join(fmts)}" if fmts else "")):
@@ -444,7 +444,9 @@ def _task_extras(spec: RunSpec, ctx, res: SynthResult, task, twin=None, twin_why
             a.update(fte_twin_success=bool(tw.outcome.success[i]), fte_twin_gap_m=float(tw.gap_m[i]))
         return a
 
-    return replace(res, batch=replace(b, extras=extras)), attrs, out.motion
+    # What the writers store: with the twin, its replay's poses of the bodies it simulates (the
+    # writers replay them again at the dataset rate, as the environment does); else kinematic.
+    return replace(res, batch=replace(b, extras=extras)), attrs, (out.motion if tw is None else tw.outcome.motion)
 
 
 def synth_shard(spec: RunSpec, start: int, stop: int, folder: Path) -> None:

@@ -7,10 +7,12 @@
   start of that instance's synthesized demo;
 - ``step(action)`` takes an action in the dataset's layout (``output.action`` / ``output.rot6d``),
   decodes it to a tool target (:func:`fte.env.spaces.target_from_action`), solves the robot's IK
-  from the current joints (limits enforced; a target the IK cannot reach within the robot's
-  tolerance, or a joint step over the velocity limit, is clipped and counted), drives the
-  physics twin's gripper to the reached tool pose over one control period (``1 / render.rate_hz``),
-  reads the objects' poses from the twin, and renders the cameras from the splat when rendering;
+  from the current joints (:func:`fte.robot.control.reach`: limits enforced; a target the IK
+  cannot reach within the robot's tolerance, or a joint step over the velocity limit, is clipped
+  and counted), drives the physics twin's gripper to the reached tool pose over one control
+  period (``1 / render.rate_hz``, :meth:`fte.sim.Twin.step`), reads the objects' poses from the
+  twin, and renders the cameras from the splat when rendering (the datasets' object poses are
+  these calls on their stored actions: :func:`fte.task.outputs.stored_twin_poses`);
 - observations are exactly a dataset sample (:func:`fte.env.spaces.observation`);
 - ``info`` carries the task's success so far (:mod:`fte.env.outcome`), its predicates, physical
   validity, the writing error, the IK and speed clips, and at the episode's end the end
@@ -72,14 +74,17 @@ class TaskEnv(gym.Env):
         Synthesis method of the instances' reference demos (default as ``fte synth``).
     objects : {"physics", "kinematic"}
         How the objects move: ``physics`` (default), the physics twin (MuJoCo: grasps, pushes,
-        releases and rests by contact); ``kinematic``, the datasets' own object model
+        releases and rests by contact), driven one control period per step towards the tool pose
+        the IK reached. The datasets' object poses are made the same way (the twin driven by each
+        demo's stored actions, executed by :func:`fte.robot.control.execute_actions`, the
+        function this environment steps with): replaying a demo's stored actions reproduces its
+        stored object poses exactly and its images. ``kinematic``: the kinematic object model
         (:mod:`fte.motion.attach`: grasped where the gripper closes on an object, pushed in the
         segments where the expert pushes, here the instance's segments by sample index,
         released onto the support below), recomputed over the episode at every step at the
-        control rate. The datasets store kinematic poses computed along the synthesized
-        (full-rate) path; at the control rate a push moves the object by up to a few
-        centimetres more or less (the push acts per sample), so neither mode reproduces a
-        pushed object's stored pose to the millimetre.
+        control rate; the datasets store it only where the twin does not run
+        (``task_check.twin: off``, or no MuJoCo), computed along the full-rate path, so a pushed
+        object's stored pose is not reproduced to the millimetre then.
     render_mode : {"rgb_array"}, optional
         ``env.render()`` returns the cameras side by side.
     quiet : bool
@@ -265,22 +270,14 @@ class TaskEnv(gym.Env):
         return obs, self._info(final=False)
 
     def _apply_ik(self, p: np.ndarray, q: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray]:
-        from ..robot import solve_ik, tool_poses
+        # the writers' stored_twin_poses executes a demo's actions with the same function
+        from ..robot.control import reach
 
-        r = self.robot
-        ik = solve_ik(r, p[None, None], q[None, None], self._q, np.array([[g]]))
-        q1 = ik.q[0, 0]
-        if not ik.success[0, 0]:
-            self._clips["ik"] += 1
-        # a joint step faster than the velocity limit is clipped to it
-        lim = r.velocity_limit * self.dt
-        dq = q1 - self._q
-        if np.any(np.abs(dq) > lim + 1e-12):
-            self._clips["speed"] += 1
-            q1 = self._q + np.clip(dq, -lim, lim)
-        self._q = q1
-        m = tool_poses(r, q1, g)
-        return m[:3, 3].copy(), Rotation.from_matrix(m[:3, :3]).as_quat()
+        r = reach(self.robot, self._q, p, q, g, self.dt)
+        self._clips["ik"] += int(r.ik_clipped)
+        self._clips["speed"] += int(r.speed_clipped)
+        self._q = r.q
+        return r.pos, r.quat_xyzw
 
     def step(self, action):
         if self._ref is None:

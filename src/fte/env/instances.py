@@ -8,9 +8,9 @@ environment draws its instances from a seed disjoint from the datasets' (``synth
 :data:`HELDOUT_OFFSET`), so evaluation never sees a training instance.
 
 :class:`Instances` computes, per instance, its :class:`Reference`: the synthesized demo stored as the
-datasets store it (at ``render.rate_hz``, the same resampling, actions, joints and object poses
-as :func:`fte.task.outputs.write_outputs`): its first sample is the instance's initial state and
-its actions are the expert-replay policy.
+datasets store it (at ``render.rate_hz``, the same resampling, actions and joints as
+:func:`fte.task.outputs.write_outputs`; the objects' poses kinematic): its first sample is the
+instance's initial state and its actions are the expert-replay policy.
 """
 
 from __future__ import annotations
@@ -87,7 +87,8 @@ class Reference:
     bounds : (K + 1,) int
         Segment boundaries at the stored samples.
     object_poses : dict name -> (T, 4, 4)
-        Every task object's kinematic pose (what the datasets store and their images show).
+        Every task object's kinematic pose (:mod:`fte.motion.attach`) at the stored samples
+        (the datasets store the physics twin's for the bodies it simulates, when it runs).
     initial_poses : dict name -> (4, 4)
         Every configured object's pose at the start of the instance.
     camera_perturbation : list of (trans (3,), rotvec (3,)) or None
@@ -227,8 +228,9 @@ class Instances:
         for i in range(b.n):
             idx = int(res.perturbations.index[i])
             jq = None if arm_q is None else np.asarray(arm_q[i], dtype=np.float64)
+            ng = 0 if jq is None or self.robot is None else jq.shape[1] - self.robot.n
             tr, pr, qr, gr, jr, bounds, _ = stored_samples(b.t[i], b.pos[i], b.quat_xyzw[i], b.gripper[i], b.bounds,
-                                                           rate, joints=jq)
+                                                           rate, joints=jq, gripper_joints=ng)
             objs = {}
             if names:
                 oa = resample_poses(b.t[i], np.stack([xyzw[nm][i] for nm in names], axis=1), tr)

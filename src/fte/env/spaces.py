@@ -28,8 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..errors import FteError
-from ..io.actions import ACTION_DIM, STATE_DIM, rot6d_decode, states_from_poses
+from ..io.actions import states_from_poses
 from ..io.conventions import FTE_CONVENTIONS, Conventions
 
 __all__ = ["ObsLayout", "file_states", "observation", "target_from_action", "observation_space", "action_space"]
@@ -162,26 +161,10 @@ def target_from_action(layout: ObsLayout, action, pos: np.ndarray, quat_xyzw: np
     FteError
         An action of the wrong shape, non-finite, or whose 6D part is degenerate.
     """
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    if a.shape != (ACTION_DIM,) or not np.all(np.isfinite(a)):
-        raise FteError(f"action: expected {ACTION_DIM} finite numbers "
-                       f"[{'dpos' if layout.action == 'delta' else 'pos'} (3), rot6d (6), gripper (1)], got "
-                       f"shape {np.shape(action)}")
-    r6 = a[3:9]
-    v1, v2 = r6[:3], r6[3:]
-    if np.linalg.norm(v1) < 1e-9 or np.linalg.norm(np.cross(v1, v2)) < 1e-9 * max(np.linalg.norm(v2), 1e-9):
-        raise FteError(f"action: the rot6d part {r6.tolist()} does not define a rotation (parallel or zero vectors)")
-    conv = layout.conventions
-    m = rot6d_decode(r6[None], layout.rot6d)[0]
-    if layout.action == "delta":
-        p0, q0 = conv.poses_to_file(np.asarray(pos, dtype=np.float64), np.asarray(quat_xyzw, dtype=np.float64))
-        p1 = p0 + a[:3]
-        m = Rotation.from_quat(q0).as_matrix() @ m
-    else:
-        p1 = a[:3].copy()
-    p1, q1 = conv.poses_from_file(p1, Rotation.from_matrix(m).as_quat())
-    g = float(np.clip(conv.gripper_from_file(np.array(a[9])), 0.0, 1.0))
-    return p1, q1, g
+    from ..robot.control import action_target
+
+    return action_target(action, pos, quat_xyzw, kind=layout.action, rot6d=layout.rot6d,
+                         conventions=layout.conventions)
 
 
 #: Bound of observed positions, m (the range fte writes poses in, ``fte.task.preflight``).

@@ -226,6 +226,7 @@ def resample_episode(
     gripper: np.ndarray,
     rate_hz: float = DEFAULT_RATE_HZ,
     joints: np.ndarray | None = None,
+    hold_joints: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Resample a trajectory onto the dataset clock ``t[0] + k / rate_hz``.
 
@@ -242,7 +243,11 @@ def resample_episode(
     rate_hz : float
         Dataset rate, Hz (10 by default).
     joints : (N, J) array, rad, optional
-        Interpolated linearly.
+        Interpolated linearly, except the last ``hold_joints`` columns.
+    hold_joints : int
+        Trailing columns of ``joints`` that are the gripper's joints: held as ``gripper`` is
+        (zero-order hold, the same source sample), so the stored finger joints are the gripper
+        command a frame shows, never a blend of two.
 
     Returns
     -------
@@ -276,6 +281,10 @@ def resample_episode(
         if jq.ndim != 2:
             raise input_error(src, "joints", f"expected shape (N, J), got {jq.shape}")
         jq = _as_float(jq, "joints", (jq.shape[1],), n, src)
+    if not 0 <= int(hold_joints) <= (0 if jq is None else jq.shape[1]):
+        raise input_error(src, "hold_joints", f"expected 0 .. {0 if jq is None else jq.shape[1]} (the joints' "
+                          f"trailing gripper columns), got {hold_joints!r}")
+    hold_joints = int(hold_joints)
     norms = np.linalg.norm(q, axis=1)
     if not np.all(np.isfinite(norms)) or np.any(norms < 1e-6):
         raise input_error(src, "quat_xyzw", "zero or non-finite quaternion")
@@ -295,8 +304,10 @@ def resample_episode(
     if np.dot(qn[0], q[0]) < 0:
         qn = -qn
     # A new time within 1 ns after rounding of a recorded one counts as that one.
-    hold = np.searchsorted(tt, tn + 1e-9, side="right") - 1
-    gn = g[np.clip(hold, 0, n - 1)]
+    hold = np.clip(np.searchsorted(tt, tn + 1e-9, side="right") - 1, 0, n - 1)
+    gn = g[hold]
+    if jn is not None and hold_joints > 0:
+        jn[:, -hold_joints:] = jq[hold, -hold_joints:]
     return tn, pn, qn, gn, jn
 
 

@@ -4,7 +4,9 @@
 :meth:`Twin.step` drives the gripper to a pose and opening over a time step (the closed-loop
 environment's step), :meth:`Twin.object_poses` says where the objects are. :func:`replay_batch`
 replays many demos at once with ``mujoco.rollout`` (threads, no Python per physics step) and
-records the objects' poses at every demo sample; :func:`replay` is one demo.
+records the objects' poses at every demo sample; :func:`replay` is one demo. :func:`replay_steps`
+drives a :class:`Twin` one :meth:`Twin.step` per sample, as the closed-loop environment does (the
+datasets' object poses at their rate).
 
 The gripper's palm follows the commanded path through a stiff weld to a mocap target (so the
 contacts see its real velocity: friction carries a grasped object); between two commands the
@@ -25,7 +27,7 @@ from ..extras import require
 from .mjcf import PEN_NEAR_M, scene_xml
 from .model import TwinScene
 
-__all__ = ["Twin", "TwinReplay", "replay", "replay_batch", "mujoco_available"]
+__all__ = ["Twin", "TwinReplay", "replay", "replay_batch", "replay_steps", "mujoco_available"]
 
 _WHAT = "the physics twin (fte.sim)"
 
@@ -508,3 +510,52 @@ def replay(scene: TwinScene, t, pos, quat_xyzw, gripper, object_poses0: dict | N
     return replay_batch(scene, np.asarray(t, dtype=np.float64)[None], pos[None],
                         np.asarray(quat_xyzw, dtype=np.float64)[None], np.asarray(gripper, dtype=np.float64)[None],
                         {k: np.asarray(v, dtype=np.float64)[None] for k, v in (object_poses0 or {}).items()}, **kw)[0]
+
+
+def replay_steps(twin: Twin | TwinScene, pos, quat_xyzw, gripper, dt: float,
+                 object_poses0: dict | None = None) -> dict[str, np.ndarray]:
+    """Drive the twin through a path one command per sample, as the closed-loop environment does.
+
+    :meth:`Twin.reset` at sample 0 (the objects at ``object_poses0``, the gripper at the first
+    pose and opening), then one :meth:`Twin.step` of ``dt`` towards each following sample: the
+    same calls in the same order as :class:`fte.env.TaskEnv` makes for the same commands, so an
+    environment replaying the path reproduces these poses up to the float noise of its commands.
+    (:func:`replay_batch` instead follows a full-rate path between the physics steps.)
+
+    Parameters
+    ----------
+    twin : Twin or TwinScene
+        A twin to run (reset here), or the scene to build one of.
+    pos : (T, 3) float, m, task frame
+    quat_xyzw : (T, 4) float
+        The commanded end-effector (tool) poses.
+    gripper : (T,) float, 0 open .. 1 closed
+    dt : float, s
+        The control period (``1 / render.rate_hz``).
+    object_poses0 : dict name -> (4, 4), optional
+        The bodies' initial poses (default the scene's; names with no body are ignored).
+
+    Returns
+    -------
+    dict name -> (T, 4, 4) float64
+        Every body's ``world_from_object`` after each command (sample 0: at reset).
+    """
+    tw = twin if isinstance(twin, Twin) else Twin(twin)
+    pos = np.asarray(pos, dtype=np.float64)
+    quat = np.asarray(quat_xyzw, dtype=np.float64)
+    g = np.asarray(gripper, dtype=np.float64).reshape(-1)
+    if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) < 1:
+        raise input_error("replay_steps", "pos", f"expected (T, 3) positions, m, got shape {pos.shape}")
+    if quat.shape != (len(pos), 4) or g.shape != (len(pos),):
+        raise input_error("replay_steps", "quat_xyzw/gripper",
+                          f"expected ({len(pos)}, 4) and ({len(pos)},), got {quat.shape} and {g.shape}")
+    tw.reset(object_poses0, pos[0], quat[0], float(g[0]))
+    first = tw.object_poses()
+    out = {nm: np.empty((len(pos), 4, 4)) for nm in first}
+    for nm, m in first.items():
+        out[nm][0] = m
+    for k in range(1, len(pos)):
+        tw.step(pos[k], quat[k], float(g[k]), dt)
+        for nm, m in tw.object_poses().items():
+            out[nm][k] = m
+    return out

@@ -39,7 +39,7 @@ from ..robot.conventions import stored_ee_states
 from .plan import plan_task
 from .robot import task_conventions, task_robot
 
-__all__ = ["OutputPlan", "write_outputs", "stored_samples", "dp_zarr_writer", "lerobot_writer", "FORMATS",
+__all__ = ["OutputPlan", "write_outputs", "stored_samples", "stored_twin_poses", "dp_zarr_writer", "lerobot_writer", "FORMATS",
            "conventions_summary"]
 
 #: Dataset formats besides demos.h5.
@@ -81,8 +81,15 @@ class OutputPlan:
     robot : fte.robot.Robot, optional
         Render this robot (posed by ``arm_q``) instead of the procedural gripper.
     object_motion : fte.motion.attach.ObjectMotion, optional
-        The objects' poses of the batch, as the task stage computed them (default: computed here
-        with the same semantics, :func:`fte.outcomes.object_motion_of`).
+        The objects' poses of the batch at its (full-rate) samples, as the task stage computed
+        them (the kinematic model's, or with the physics twin its full-rate replay's; default:
+        the kinematic model's, :func:`fte.outcomes.object_motion_of`).
+    twin : fte.sim.TwinScene, optional
+        The physics twin's scene: at the dataset rate, the objects it has bodies for are stored
+        and rendered where the twin puts them when it is driven along the stored samples exactly
+        as the closed-loop environment drives it (:func:`stored_twin_poses`), so that replaying a
+        demo's stored actions in :class:`fte.env.TaskEnv` reproduces its stored observations.
+        None: ``object_motion`` resampled.
     """
 
     out_dir: Path
@@ -99,6 +106,7 @@ class OutputPlan:
     demo_attrs: object = None
     robot: object = None
     object_motion: object = None
+    twin: object = None
 
 
 def _nearest(t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
@@ -117,7 +125,7 @@ def _mats(xyzw: np.ndarray) -> np.ndarray:
 
 
 def stored_samples(t: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray, gripper: np.ndarray, bounds: np.ndarray,
-                   rate_hz: float | None, joints: np.ndarray | None = None):
+                   rate_hz: float | None, joints: np.ndarray | None = None, gripper_joints: int = 0):
     """One synthesized demo as demos.h5 and the datasets store it.
 
     Parameters
@@ -129,6 +137,11 @@ def stored_samples(t: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray, grippe
     rate_hz : float or None
         The dataset rate of a rendered or exported run (``render.rate_hz``); None: stored as
         synthesized.
+    gripper_joints : int
+        The last ``gripper_joints`` columns of ``joints`` are the gripper's joints: held with the
+        gripper (zero-order hold) instead of interpolated, so the stored joint states, the
+        gripper value computed from them and the fingers the frames draw (at the held gripper
+        value) agree at every sample, a gripper transition included.
 
     Returns
     -------
@@ -140,8 +153,78 @@ def stored_samples(t: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray, grippe
     """
     if rate_hz is None:
         return t, pos, quat_xyzw, gripper, joints, np.asarray(bounds), None
-    tr, pr, qr, gr, jr = resample_episode(t, pos, quat_xyzw, gripper, rate_hz, joints=joints)
+    tr, pr, qr, gr, jr = resample_episode(t, pos, quat_xyzw, gripper, rate_hz, joints=joints,
+                                          hold_joints=gripper_joints if joints is not None else 0)
     return tr, pr, qr, gr, jr, np.unique(_nearest(tr, t[np.asarray(bounds)])), _nearest(t, tr)
+
+
+def _xyzw_of(m: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) -> (T, 7) ``[x, y, z, qx, qy, qz, qw]``."""
+    from scipy.spatial.transform import Rotation
+
+    return np.concatenate([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat()], axis=1)
+
+
+def stored_twin_poses(twin, robot, conventions, actions: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray,
+                      gripper: np.ndarray, joints: np.ndarray | None, rate_hz: float, initial: dict, *,
+                      kind: str, rot6d: str) -> dict[str, np.ndarray]:
+    """The physics twin's object poses along a stored demo: its stored actions executed as the
+    closed-loop environment executes them.
+
+    From the demo's first stored state (the arm at its first joints, the gripper at its first
+    value, the objects at ``initial``), each stored action but the last is decoded and reached
+    through the robot's IK (:func:`fte.robot.control.execute_actions`, the environment's step),
+    and the twin is driven one control period ``1 / rate_hz`` towards each reached tool pose
+    (:func:`fte.sim.replay_steps`). These are the calls :class:`fte.env.TaskEnv` makes replaying
+    the actions, on the same float32 actions: the replay reproduces the poses exactly (the
+    twin's contacts amplify differences in the commands far below what the 1e-6 m IK tolerance
+    leaves, so driving it with the stored joints instead would not be reproducible).
+
+    Parameters
+    ----------
+    twin : fte.sim.Twin
+    robot : fte.robot.Robot or None
+    conventions : fte.io.conventions.Conventions
+        The files' frames and gripper value (the actions').
+    actions : (T, 10) float32
+        The stored actions (``output.action`` / ``output.rot6d`` layout).
+    pos : (T, 3) m task frame, quat_xyzw : (T, 4), gripper : (T,) 0 open .. 1 closed
+        The stored samples (:func:`stored_samples`); only the first is used (without a robot
+        its pose, with one the joints').
+    joints : (T, J) rad or None
+        The stored joints (arm then gripper); the first row is the start.
+    rate_hz : float
+        The dataset (control) rate.
+    initial : dict name -> (4, 4)
+        The demo's initial object poses (task frame).
+    kind, rot6d : str
+        The actions' layout.
+
+    Returns
+    -------
+    dict name -> (T, 4, 4)
+        Every body of the twin, task frame.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from ..robot.control import execute_actions
+    from ..sim import replay_steps
+
+    dt = 1.0 / float(rate_hz)
+    g0 = float(gripper[0])
+    q0 = None
+    p0, r0 = np.asarray(pos[0], dtype=np.float64).copy(), np.asarray(quat_xyzw[0], dtype=np.float64).copy()
+    if robot is not None and joints is not None:
+        from ..robot import tool_poses
+
+        q0 = np.asarray(joints[0, :robot.n], dtype=np.float64).copy()
+        m = tool_poses(robot, q0, g0)  # as the environment's reset places the arm
+        p0, r0 = m[:3, 3].copy(), Rotation.from_matrix(m[:3, :3]).as_quat()
+    else:
+        robot = None
+    p, q, g = execute_actions(np.asarray(actions)[:-1], p0, r0, q0, robot=robot, kind=kind, rot6d=rot6d,
+                              conventions=conventions, dt=dt)
+    return replay_steps(twin, p, q, np.concatenate([[g0], g]), dt, initial)
 
 
 def conventions_summary(cfg: TaskConfig, formats: tuple[str, ...], render: bool) -> list[str]:
@@ -282,6 +365,13 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
     obj_names = tuple(obj_xyzw)
     obj_all = np.stack([obj_xyzw[nm] for nm in obj_names], axis=2) if obj_names else None  # (N, T, M, 7)
     movable = tuple(renderer.movable) if renderer is not None else ()
+    twin = None
+    if resample and plan.twin is not None:
+        from ..sim import Twin
+
+        twin = Twin(plan.twin)  # one model for every demo (each replay resets it)
+    # the arm_q columns after the arm's are its gripper joints (held with the gripper when resampled)
+    n_grip = 0 if arm_q is None or robot is None else max(arm_q.shape[2] - robot.n, 0)
     task_text = cfg.output.task_text or cfg.description or cfg.name
     info = {"demos_h5": out / "demos.h5", "rate_hz": rate if resample else None, "cameras": cams,
             "camera_keys": keys, "contact": {c: [] for c in cams}}
@@ -294,6 +384,8 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             "fte_h5_images": bool(h5_images and cams),
             **{f"fte_{k}": v for k, v in convention_attrs(oc.action, oc.rot6d).items()},
             "fte_joint_states": "obs/arm_q" if arm_q is not None else "absent",
+            # where obs/objects (and the objects in the images) come from
+            "fte_object_motion": "physics twin" if plan.twin is not None else "kinematic",
             "fte_channel_order": oc.channel_order if h5_images and cams else "none",
             **fc.attrs(), **plan.extra_attrs}), staged)
         shape = (cfg.cameras[0].height, cfg.cameras[0].width) if cams else None
@@ -339,11 +431,27 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
             objs = {nm: v[i] for nm, v in obj_xyzw.items()}
             images = {}
             if resample:
-                tr, pr, qr, gr, jr, bounds, near = stored_samples(t, p, q, g, b.bounds, rate, joints=jq)
+                tr, pr, qr, gr, jr, bounds, near = stored_samples(t, p, q, g, b.bounds, rate, joints=jq,
+                                                                  gripper_joints=n_grip)
                 oa = None
                 if obj_all is not None:  # at the dataset's samples, as the hand is resampled
                     oa = resample_poses(t, obj_all[i], tr)
                     objs = {nm: oa[:, j] for j, nm in enumerate(obj_names)}
+                    if twin is not None:  # the twin's bodies where the environment's replay puts them
+                        if jr is not None and robot is not None:  # the stored states and their actions
+                            fp, fq, fg = stored_ee_states(robot, fc, jr)
+                        else:
+                            fp, fq = fc.poses_to_file(pr, qr)
+                            fg = fc.gripper_to_file(gr)
+                        acts = Episode(t=tr, eef_pos=fp, eef_quat_xyzw=fq, gripper=fg, rot6d=oc.rot6d,
+                                       action_kind=oc.action).actions
+                        sim = stored_twin_poses(twin, robot if jr is not None else None, fc, acts, pr, qr, gr, jr,
+                                                rate, {nm: v[i] for nm, v in res.object_poses.items()},
+                                                kind=oc.action, rot6d=oc.rot6d)
+                        for j, nm in enumerate(obj_names):
+                            if nm in sim:
+                                oa[:, j] = _xyzw_of(sim[nm])
+                        objs = {nm: oa[:, j] for j, nm in enumerate(obj_names)}
                 if renderer is not None:
                     traj = {nm: _mats(objs[nm]) for nm in movable if nm in objs}
                     pert = camera_perturbations(renderer.rig, res.perturbations.seed, idx)
