@@ -192,25 +192,40 @@ def _replay(env, z, e: int, ends):
 
 
 def _check_lowdim(env, data, got):
-    assert np.abs(got["lowdim_ee_states"][:, :3] - data["lowdim_ee_states"][:, :3]).max() < 1e-3  # 1 mm
-    assert np.abs(got["lowdim_ee_states"][:, 3:] - data["lowdim_ee_states"][:, 3:]).max() < 1e-3
-    assert np.abs(got["lowdim_joint_states"] - data["lowdim_joint_states"]).max() < 1e-3  # 1 mrad
-    static = [nm for nm in env.cfg.objects if env.cfg.objects[nm].role not in ("manipulated", "target")]
-    for nm in static:
-        assert np.abs(got[f"lowdim_object_{nm}"] - data[f"lowdim_object_{nm}"]).max() < 1e-3
+    """Every stored state of the episode, the manipulated objects' poses included, to 1 mm (and
+    1 mrad, 1e-3 in the rot6d and quaternion entries); returns the largest errors."""
+    err = {"ee_pos_m": np.abs(got["lowdim_ee_states"][:, :3] - data["lowdim_ee_states"][:, :3]).max(),
+           "ee_rot6d_gripper": np.abs(got["lowdim_ee_states"][:, 3:] - data["lowdim_ee_states"][:, 3:]).max(),
+           "joints_rad": np.abs(got["lowdim_joint_states"] - data["lowdim_joint_states"]).max()}
+    assert err["ee_pos_m"] < 1e-3 and err["ee_rot6d_gripper"] < 1e-3 and err["joints_rad"] < 1e-3, err
+    for nm in env.cfg.objects:
+        k = f"lowdim_object_{nm}"
+        d = np.abs(got[k] - data[k])
+        err[f"{nm}_pos_m"], err[f"{nm}_quat"] = d[:, :3].max(), d[:, 3:].max()
+        assert d[:, :3].max() < 1e-3 and d[:, 3:].max() < 1e-3, (nm, d.max(axis=0))
+    return err
 
 
-def test_replay_reproduces_the_stored_dataset_write_a(tmp_path):
-    env = _env("write-a", render=False, terminate_on_success=False)
+def _moved(env, data) -> list[str]:
+    # the objects that move in the stored demo (a test that holds them still would prove nothing)
+    return [nm for nm in env.cfg.objects if np.abs(np.diff(data[f"lowdim_object_{nm}"][:, :3], axis=0)).max() > 0.01]
+
+
+@pytest.mark.parametrize("name", ["push-pick-place", "write-a"])
+def test_replay_reproduces_the_stored_dataset(name, tmp_path):
+    # low-dimensional: the stored actions replayed open-loop give the stored states and object
+    # poses of every sample, pushes and grasps included (push-pick-place), and the stored success
+    env = _env(name, render=False, terminate_on_success=False)
     z, ok = _synth(env.cfg, tmp_path / "run", render=False)
     ends = z["meta/episode_ends"][:]
     for e in range(2):
         data, got, info = _replay(env, z, e, ends)
         _check_lowdim(env, data, got)
-        assert np.abs(got["lowdim_object_board"] - data["lowdim_object_board"]).max() < 1e-3
         assert info["success"] == ok[e] is True
-        # the episode's writing error is the stored demo's, up to the 10 Hz path vs the full-rate one
-        assert info["writing_error"] < 0.1
+        if name == "push-pick-place":
+            assert "box" in _moved(env, data)  # pushed, grasped, carried into the bowl
+        else:  # the episode's writing error is the stored demo's, up to the 10 Hz path vs the full-rate one
+            assert info["writing_error"] < 0.1
 
 
 @pytest.mark.slow
@@ -224,25 +239,13 @@ def test_replay_reproduces_the_stored_rendered_dataset(name, tmp_path):
         data, got, info = _replay(env, z, e, ends)
         _check_lowdim(env, data, got)
         assert info["success"] == ok[e] is True
-        # the images: the same wherever the objects are where the data has them (before the
-        # first object is off) and the gripper holds still (the stored frames draw the fingers at
-        # the zero-order-hold gripper value, the stored state at the interpolated joint's)
-        first_move = len(data["action"])
-        for nm in env.cfg.objects:  # the manipulated ones, and a bowl settling in the twin
-            d = np.linalg.norm(got[f"lowdim_object_{nm}"][:, :3] - data[f"lowdim_object_{nm}"][:, :3], axis=1)
-            moved = np.flatnonzero(d > 5e-5)  # 0.05 mm: a box edge 5 cm from the wrist camera
-            if len(moved):
-                first_move = min(first_move, int(moved[0]))
-        g = data["lowdim_ee_states"][:, 9]
-        dg = np.abs(np.diff(g)) > 1e-6
-        steady = ~(np.concatenate([[False], dg]) | np.concatenate([dg, [False]]))
-        frames = np.flatnonzero(steady[:first_move])
-        assert len(frames) > 20
+        if name != "write-a":
+            assert _moved(env, data)
+        # every frame of every camera, gripper transitions and moving objects included
         for k in keys:
-            ps = [_psnr(got[k][j], data[k][j]) for j in frames]
-            assert min(ps) >= 40.0, (k, min(ps))
-        scene = [_psnr(got[keys[0]][j], data[keys[0]][j]) for j in np.flatnonzero(steady)]
-        assert np.mean(scene) >= 40.0, np.mean(scene)
+            assert got[k].shape == data[k].shape
+            ps = [_psnr(got[k][j], data[k][j]) for j in range(len(data[k]))]
+            assert min(ps) >= 40.0, (k, int(np.argmin(ps)), min(ps))
 
 
 # -- reference policies ---------------------------------------------------------------------------

@@ -92,6 +92,21 @@ def test_resample_episode_reference():
     ref_g = np.array([grip[max(i for i in range(len(t)) if t[i] <= x + 1e-9)] for x in tn])
     np.testing.assert_array_equal(gn, ref_g)
     assert set(np.unique(gn)) <= set(np.unique(grip))
+    # a trailing gripper joint (an affine function of the gripper) is held with it, never blended:
+    # the joint states agree with the gripper value the frames are drawn at
+    ts = np.array([0.0, 0.05, 0.13, 0.2, 0.26, 0.3])  # the gripper closes between two new times
+    gs = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+    fj = np.stack([ts, 0.2 - 1.3 * gs], 1)
+    args = (ts, np.zeros((6, 3)), np.tile([0, 0, 0, 1.0], (6, 1)), gs)
+    tb, _, _, gb, jb = resample_episode(*args, rate_hz=10, joints=fj, hold_joints=1)
+    np.testing.assert_allclose(tb, [0.0, 0.1, 0.2, 0.3], atol=1e-12)
+    np.testing.assert_array_equal(gb, [0.0, 0.0, 1.0, 1.0])
+    np.testing.assert_array_equal(jb[:, 1], 0.2 - 1.3 * gb)
+    np.testing.assert_allclose(jb[:, 0], tb, atol=1e-12)  # the arm's joints still interpolated
+    _, _, _, _, jl = resample_episode(*args, rate_hz=10, joints=fj)  # linear: a blend at 0.1 s
+    assert jl[1, 1] == pytest.approx(0.2 - 1.3 * 0.625)
+    with pytest.raises(FteError, match="hold_joints"):
+        resample_episode(*args, rate_hz=10, joints=fj, hold_joints=3)
 
 
 def test_resample_short_remainder_lands_on_last_sample():
