@@ -163,12 +163,13 @@ def ppp_run(tmp_path_factory):
 
 def test_the_box_is_pushed_grasped_carried_and_placed_in_every_demo(ppp_run):
     """Today's bug: the box was attached to the closed jaw from frame 0, 38 cm from the hand, and sank
-    25 cm under the table. From the written file: the box rests on the table until the gripper closes on
-    it, is never more than 5 cm from the hand while it moves with it, never below the table top, and
-    ends on the bowl's floor, inside it."""
+    25 cm under the table. From the written file (its object poses are the physics twin's): the box
+    rests on the table until the gripper closes on it, is never more than 5 cm from the hand while it
+    moves with it, never below the table top, and ends on the bowl's floor, inside it."""
     with h5py.File(ppp_run / "demos.h5", "r") as f:
         keys = [k for k in f["data"] if k.startswith("demo_")]
         assert len(keys) == 6
+        assert f["data"].attrs["fte_object_motion"] == "physics twin"
         for k in keys:
             g = f["data"][k]
             # In fte's frames (task frame, the tool point, 1 = closed): the file is in the Spot's
@@ -180,7 +181,9 @@ def test_the_box_is_pushed_grasped_carried_and_placed_in_every_demo(ppp_run):
             assert box.shape == (len(p), 7)
             assert g.attrs["fte_task_success"] and g.attrs["fte_valid"]
             assert box[:, 2].min() >= 0.025 - 1e-3  # never below the table top (z = 0)
-            moving = np.linalg.norm(np.diff(box[:, :3], axis=0), axis=1) > 1e-6
+            # moving: over 2 mm in a sample (0.1 s); the twin's contacts settle it by less (measured:
+            # at most 1.1 mm, in the bowl after the release)
+            moving = np.linalg.norm(np.diff(box[:, :3], axis=0), axis=1) > 2e-3
             near = np.linalg.norm(box[1:, :3] - p[1:], axis=1)
             falling = (np.diff(box[:, 2]) < 0) & (grip[1:] < 0.5)
             # moved only by the hand touching it: 4.5 cm from the jaw tip while pushed (half the box plus
@@ -191,7 +194,9 @@ def test_the_box_is_pushed_grasped_carried_and_placed_in_every_demo(ppp_run):
             # pushed out of the clutter (about 10 cm) before the grasp, then lifted
             assert box[:, 2].max() > 0.12
             d = np.linalg.norm(box[-1, :2] - bowl[-1, :2])
-            assert d < 0.07 - 0.004 and abs(box[-1, 2] - (bowl[-1, 2] - 0.03 + 0.004 + 0.025)) < 1e-6
+            # on the floor (4 mm thick, 3 cm below the bowl's centre) to 2 mm: resting in the twin,
+            # against the wall or slightly tilted (measured 0.6-1.7 mm above it)
+            assert d < 0.07 - 0.004 and abs(box[-1, 2] - (bowl[-1, 2] - 0.03 + 0.004 + 0.025)) < 2e-3
     m = json.loads((ppp_run / "metrics.json").read_text())
     tc = m["task_check"]
     assert tc["after_redraws"]["ok"] == 1.0 and tc["predicates"] == ["moved:box:@push", "lifted:box:@lift",
@@ -263,8 +268,10 @@ def test_failed_demos_are_redrawn_from_their_own_stream(tmp_path):
 def test_the_images_show_the_stored_object_poses(tmp_path):
     """Render a push-pick-place demo, then at sampled frames render the box alone at its stored pose
     through the same (perturbed) scene camera: where the box alone is opaque, the full frame has the
-    box's colours, and the mask sits where the stored centre projects."""
+    colours of the box and the bowl rendered at their stored poses (the bowl's wall hides part of the
+    box in it), and the mask sits where the stored centre projects."""
     from fte.config import load_config
+    from fte.gaussians import GaussianScene
     from fte.scene.render import render_cpu
     from fte.scene.render.demos import camera_perturbations
     from fte.scene.transform import Sim3, transform_scene
@@ -291,24 +298,32 @@ def test_the_images_show_the_stored_object_poses(tmp_path):
             frames = frames[..., ::-1]
         seed, idx = int(g.attrs["fte_seed"]), int(g.attrs["fte_index"])
     # in the task frame, as the renderer's scene (the file stores the Spot's body frame)
-    box = read_object_poses(out / "demos.h5", "demo_0")["box"]
+    stored = read_object_poses(out / "demos.h5", "demo_0")
+    box = stored["box"]
     pos = read_teleop_h5(out / "demos.h5", "demo_0").pos
     vm = rnd.viewmats(np.eye(4), camera_perturbations(rnd.rig, seed, idx))[0]
-    o = rnd.movable["box"].gaussians
+
+    def placed(nm, k):
+        m = np.eye(4)
+        m[:3, :3] = Rotation.from_quat(stored[nm][k, 3:]).as_matrix()
+        m[:3, 3] = stored[nm][k, :3]
+        return transform_scene(rnd.movable[nm].gaussians, Sim3(1.0, m[:3, :3], m[:3, 3]))
+
+    def render(s):
+        return render_cpu(s.means, s.quats_wxyz, s.scales, s.opacities, s.sh, vm, cam.K, cam.width, cam.height,
+                          background=np.zeros(3, np.float32), sh_degree=s.sh_degree)
+
     checked = 0
     for k in np.linspace(0, len(box) - 1, 8).astype(int):
         if np.linalg.norm(pos[k] - box[k, :3]) < 0.1:
             continue  # the hand is at the box: it may hide it
-        m = np.eye(4)
-        m[:3, :3] = Rotation.from_quat(box[k, 3:]).as_matrix()
-        m[:3, 3] = box[k, :3]
-        s = transform_scene(o, Sim3(1.0, m[:3, :3], m[:3, 3]))
-        alone = render_cpu(s.means, s.quats_wxyz, s.scales, s.opacities, s.sh, vm, cam.K, cam.width, cam.height,
-                           background=np.zeros(3, np.float32), sh_degree=s.sh_degree)
+        alone = render(placed("box", k))
         mask = np.asarray(alone.alpha) > 0.95
         assert mask.sum() > 15, f"frame {k}: the box is not in view"
         full = frames[k][mask].astype(float)
-        ref = np.clip(np.asarray(alone.rgb)[mask] * 255, 0, 255)
+        # the box with the bowl at their stored poses: in the bowl, its wall hides part of the box
+        both = render(GaussianScene.concat([placed("box", k), placed("bowl", k)]))
+        ref = np.clip(np.asarray(both.rgb)[mask] * 255, 0, 255)
         assert np.median(np.abs(full - ref).max(axis=1)) < 25, f"frame {k}: the box is not drawn where it is stored"
         pc = vm[:3, :3] @ box[k, :3] + vm[:3, 3]
         uv = (cam.K @ pc)[:2] / pc[2]
