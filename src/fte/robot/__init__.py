@@ -21,6 +21,7 @@ from .collision import (
                         collision_points,
                         posed_collision_points,
 )
+from .control import Reached, action_target, execute_actions, reach
 from .conventions import robot_conventions, stored_ee_states
 from .feasibility import REASONS, Feasibility, check_feasibility, joint_speeds
 from .hand import hand_body, hand_joints
@@ -47,5 +48,6 @@ __all__ = [
     "check_feasibility", "collision_points", "hand_body", "hand_joints", "ik_first_pose", "joint_speeds", "link_poses", "load_meshes",
     "load_robot", "panda_options", "panda_urdf", "posed_collision_points", "posed_robot_gaussians",
     "q0_from_demo", "robot_preset", "robot_surface", "robot_surface_points", "solve_ik", "spot_arm_options", "spot_arm_urdf",
-    "tool_jacobians", "tool_poses", "robot_conventions", "stored_ee_states",
+    "tool_jacobians", "tool_poses", "robot_conventions", "stored_ee_states", "Reached", "action_target",
+    "execute_actions", "reach",
 ]
