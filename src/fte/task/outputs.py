@@ -370,8 +370,12 @@ def write_outputs(cfg: TaskConfig, expert: Demo, model, res: SynthResult, plan: 
         from ..sim import Twin
 
         twin = Twin(plan.twin)  # one model for every demo (each replay resets it)
-    # the arm_q columns after the arm's are its gripper joints (held with the gripper when resampled)
-    n_grip = 0 if arm_q is None or robot is None else max(arm_q.shape[2] - robot.n, 0)
+    # the robot's gripper joints, when arm_q ends with them by name (held with the gripper when resampled)
+    n_grip = 0
+    if arm_q is not None and robot is not None:
+        gj = tuple(robot.options.gripper_joints)
+        if gj and joint_names[-len(gj):] == gj and arm_q.shape[2] == robot.n + len(gj):
+            n_grip = len(gj)
     task_text = cfg.output.task_text or cfg.description or cfg.name
     info = {"demos_h5": out / "demos.h5", "rate_hz": rate if resample else None, "cameras": cams,
             "camera_keys": keys, "contact": {c: [] for c in cams}}
