@@ -39,8 +39,8 @@ from ..robot.conventions import stored_ee_states
 from .plan import plan_task
 from .robot import task_conventions, task_robot
 
-__all__ = ["OutputPlan", "write_outputs", "stored_samples", "stored_twin_poses", "dp_zarr_writer", "lerobot_writer", "FORMATS",
-           "conventions_summary"]
+__all__ = ["OutputPlan", "write_outputs", "stored_samples", "stored_twin_poses", "dp_zarr_writer", "lerobot_writer",
+           "FORMATS", "conventions_summary"]
 
 #: Dataset formats besides demos.h5.
 FORMATS = ("dp-zarr", "lerobot")
@@ -86,10 +86,11 @@ class OutputPlan:
         the kinematic model's, :func:`fte.outcomes.object_motion_of`).
     twin : fte.sim.TwinScene, optional
         The physics twin's scene: at the dataset rate, the objects it has bodies for are stored
-        and rendered where the twin puts them when it is driven along the stored samples exactly
-        as the closed-loop environment drives it (:func:`stored_twin_poses`), so that replaying a
-        demo's stored actions in :class:`fte.env.TaskEnv` reproduces its stored observations.
-        None: ``object_motion`` resampled.
+        and rendered where the twin puts them when each demo's stored actions are executed as the
+        closed-loop environment executes them (:func:`stored_twin_poses`), so that replaying them
+        in :class:`fte.env.TaskEnv` reproduces the stored observations. None: ``object_motion``
+        resampled. Without a dataset rate ``object_motion`` is stored as given (the pipeline
+        passes the twin's full-rate replay); demos.h5 records ``fte_object_motion``.
     """
 
     out_dir: Path
