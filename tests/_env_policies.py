@@ -18,3 +18,27 @@ def hold(obs):
 
 hold.n_obs_steps = 3
 hold.n_action_steps = 2
+
+
+class ChattyHold:
+    """A class policy for a worker process: built from the environment's description
+    (``env_info``), prints to stdout on every call (which must not reach the protocol pipe)."""
+
+    n_obs_steps = 2
+    n_action_steps = 3
+
+    def __init__(self, env_info, chunk=3):
+        assert env_info["action_dim"] == 10 and env_info["observation"]["lowdim_ee_states"]["shape"] == [10]
+        self.chunk = int(chunk)
+        self.resets = 0
+
+    def reset(self):
+        self.resets += 1
+
+    def __call__(self, obs):
+        print("ChattyHold called", self.resets, obs["lowdim_ee_states"].shape)
+        return np.repeat(hold(obs)[:1], self.chunk, axis=0)
+
+
+def broken(obs):
+    raise RuntimeError("this policy always fails")

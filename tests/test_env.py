@@ -329,3 +329,62 @@ def test_policy_eval_bad_specs_are_one_line_errors(tmp_path, capsys):
                      "--out", str(tmp_path / "x"), "--quiet"]) == 1
         assert msg in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_policy_eval_in_a_worker_process_matches_the_same_policy_in_process(tmp_path):
+    """--policy-python runs the policy in another interpreter (here this one, as a real subprocess
+    that imports no fte): the same episodes as in process, a class built from env_info, stdout
+    prints kept off the protocol pipe."""
+    import sys
+    from pathlib import Path
+
+    from fte.cli import main
+
+    pol = Path(__file__).parent / "_env_policies.py"
+    args = ["policy-eval", "write-a", "--episodes", "2", "--seed", "1", "--no-render", "--quiet"]
+    assert main(args + ["--policy", f"{pol}:hold", "--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--policy", f"{pol}:hold", "--policy-python", sys.executable, "--out", str(tmp_path / "b")]) == 0
+    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in "ab")
+    assert b["policy_python"] == sys.executable and (b["n_obs_steps"], b["n_action_steps"]) == (3, 2)
+    for ea, eb in zip(a["episodes"], b["episodes"]):
+        assert ea["steps"] == eb["steps"] and ea["writing_error"] == eb["writing_error"]
+    assert main(args + ["--policy", f"{pol}:ChattyHold", "--policy-arg", "chunk=5", "--policy-python", sys.executable,
+                        "--out", str(tmp_path / "c")]) == 0
+    c = json.loads((tmp_path / "c" / "results.json").read_text())
+    assert (c["n_obs_steps"], c["n_action_steps"]) == (2, 3) and c["summary"]["successes"] == 0
+
+
+def test_policy_worker_failures_are_one_line_errors(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    from fte.cli import main
+
+    pol = Path(__file__).parent / "_env_policies.py"
+    base = ["policy-eval", "write-a", "--episodes", "1", "--no-render", "--quiet", "--out", str(tmp_path / "x")]
+    for extra, msg in (([f"{pol}:broken", "--policy-python", sys.executable], "this policy always fails"),
+                       ([f"{pol}:nothing_here", "--policy-python", sys.executable], "nothing_here"),
+                       ([f"{pol}:hold", "--policy-python", str(tmp_path / "no-python")], "no such interpreter"),
+                       ([str(tmp_path / "m.ckpt"), "--policy-python", sys.executable], "m.ckpt")):
+        assert main(base + ["--policy", *extra]) == 1
+        err = capsys.readouterr().err
+        assert msg in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_wire_messages_round_trip_and_reject_garbage():
+    import io
+
+    from fte.env.workers._wire import read_message, text, write_message
+
+    buf = io.BytesIO()
+    a = np.arange(24, dtype=np.uint8).reshape(2, 3, 4)
+    write_message(buf, {"op": "act", "obs/rgb_images_0": a, "x": np.float32(1.5)})
+    buf.seek(0)
+    m = read_message(buf)
+    assert text(m["op"]) == "act" and m["obs/rgb_images_0"].dtype == np.uint8 and (m["obs/rgb_images_0"] == a).all()
+    assert m["x"] == np.float32(1.5)
+    with pytest.raises(EOFError):
+        read_message(buf)
+    with pytest.raises(ValueError, match="not the policy protocol"):
+        read_message(io.BytesIO(b"hello world, a stray print\n"))

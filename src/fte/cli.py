@@ -184,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "n_obs_steps attribute, else 2)")
     pe.add_argument("--n-action-steps", type=int, metavar="K", help="actions executed per policy call (default: the "
                     "policy's n_action_steps attribute, else 8)")
+    pe.add_argument("--policy-python", type=Path, metavar="PYTHON",
+                    help="load and run the policy in this interpreter (a venv with torch, lerobot or the Diffusion "
+                         "Policy code), as a worker process; SPEC is then resolved there")
     pe.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
                     help="keyword argument of a policy class (repeatable; values read as JSON where they parse)")
     pe.add_argument("--instance-seed", type=int, metavar="S",
@@ -499,7 +502,8 @@ def _cmd_policy_eval(a) -> int:
     out = a.out if a.out is not None else Path(f"policy-eval-{cfg.name}")
     res = run_policy_eval(cfg, a.policy, out, episodes=a.episodes, seed=a.seed, render=a.render, videos=a.videos,
                           n_obs_steps=a.n_obs_steps, n_action_steps=a.n_action_steps, policy_kwargs=kwargs,
-                          instance_seed=a.instance_seed, max_steps=a.max_steps, overwrite=a.overwrite, quiet=a.quiet)
+                          instance_seed=a.instance_seed, max_steps=a.max_steps, overwrite=a.overwrite, quiet=a.quiet,
+                          policy_python=a.policy_python)
     if not a.quiet:
         s = res["summary"]
         lo, hi = s["success_ci95"]

@@ -22,7 +22,7 @@ def make_env(task, **kwargs):
     return TaskEnv(task, **kwargs)
 
 
-_SUBMODULES = ("env", "instances", "spaces", "outcome", "policies", "evaluate", "checkpoints")
+_SUBMODULES = ("env", "instances", "spaces", "outcome", "policies", "evaluate", "checkpoints", "remote")
 
 
 def __getattr__(name):

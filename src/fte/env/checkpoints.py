@@ -1,13 +1,16 @@
 """Loading trained checkpoints as :mod:`fte.env.policies` policies: a LeRobot pretrained policy
-folder (lerobot's own ``PreTrainedPolicy.from_pretrained``) or a Diffusion Policy workspace
-checkpoint (its own ``hydra`` workspace), when those packages are importable.
+folder (``config.json``, lerobot's own ``from_pretrained``) or a Diffusion Policy workspace
+checkpoint (``.ckpt``, its own workspace class), with the adapters in :mod:`fte.env.workers`.
 
-Neither installs here (lerobot 0.6.1 declares Python >= 3.12; Diffusion Policy is not on PyPI),
-so this module only says so; see the README's policy-eval section.
+Those packages rarely install beside fte (Diffusion Policy's code pins numpy 1.x, lerobot 0.6
+needs Python 3.12), so the usual way is a worker in their own environment
+(``--policy-python``, :mod:`fte.env.remote`); this module loads them in this interpreter when
+they are importable here.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 from ..errors import FteError
@@ -15,28 +18,37 @@ from ..errors import FteError
 __all__ = ["load_checkpoint_policy"]
 
 
+def _adapter(name: str):
+    import sys
+
+    here = str(Path(__file__).resolve().parent / "workers")
+    if here not in sys.path:  # the adapters import each other as top-level modules, as in a worker
+        sys.path.insert(0, here)
+    return importlib.import_module(name)
+
+
 def load_checkpoint_policy(path: Path, env, **kwargs):
-    """A policy from a LeRobot folder (``config.json``) or a Diffusion Policy ``.ckpt``.
+    """A policy from a LeRobot folder (``config.json``) or a Diffusion Policy ``.ckpt``, in this
+    interpreter.
 
     Raises
     ------
     FteError
-        The package that reads it is not installed, or the folder is neither.
+        The package that reads it is not importable here (use ``--policy-python``), or the path
+        is neither.
     """
+    from .remote import env_info
+
     path = Path(path)
     if path.is_dir() and (path / "config.json").is_file():
-        try:
-            import lerobot  # noqa: F401
-        except ImportError:
-            raise FteError(f"{path}: a LeRobot policy folder needs lerobot (pip install lerobot; lerobot 0.6.1 "
-                           "needs Python >= 3.12)") from None
-        raise FteError(f"{path}: loading LeRobot policies is not implemented yet (lerobot is importable, "
-                       "but no LeRobot install was available to build and test the adapter)")
-    if path.suffix == ".ckpt":
-        try:
-            import diffusion_policy  # noqa: F401
-        except ImportError:
-            raise FteError(f"{path}: a Diffusion Policy checkpoint needs the diffusion_policy package "
-                           "(github.com/real-stanford/diffusion_policy) and torch on the path") from None
-        raise FteError(f"{path}: loading Diffusion Policy checkpoints is not implemented yet")
+        if importlib.util.find_spec("lerobot") is None:
+            raise FteError(f"{path}: a LeRobot policy folder needs lerobot, which is not installed here; run it in "
+                           "lerobot's environment with --policy-python /that/venv/bin/python")
+        return _adapter("_lerobot_folder").load(path, env_info(env), **kwargs)
+    if path.suffix == ".ckpt" and path.is_file():
+        if importlib.util.find_spec("diffusion_policy") is None:
+            raise FteError(f"{path}: a Diffusion Policy checkpoint needs the diffusion_policy package and torch, which "
+                           "are not importable here; run it in their environment with --policy-python "
+                           "/that/venv/bin/python")
+        return _adapter("_dp_checkpoint").load(path, env_info(env), **kwargs)
     raise FteError(f"{path}: neither a LeRobot policy folder (config.json) nor a Diffusion Policy .ckpt")

@@ -165,7 +165,7 @@ def _report_html(res: dict) -> str:
 def run_policy_eval(task, policy: str, out, *, episodes: int = 50, seed: int = 0, render: bool | None = None,
                     videos: bool | None = None, n_obs_steps: int | None = None, n_action_steps: int | None = None,
                     policy_kwargs: dict | None = None, instance_seed: int | None = None, max_steps: int | None = None,
-                    overwrite: bool = False, quiet: bool = False) -> dict:
+                    overwrite: bool = False, quiet: bool = False, policy_python=None) -> dict:
     """What ``fte policy-eval`` does: build the task's environment, load ``policy`` (a SPEC, see
     :func:`fte.env.policies.load_policy`), evaluate it on ``episodes`` held-out instances and
     write results.json, videos/ and report.html into ``out``.
@@ -184,6 +184,8 @@ def run_policy_eval(task, policy: str, out, *, episodes: int = 50, seed: int = 0
         rendered for the videos only).
     n_obs_steps, n_action_steps : override the policy's
     policy_kwargs : keyword arguments of a policy class
+    policy_python : path, optional
+        Run the policy in this interpreter (:class:`fte.env.remote.RemotePolicy`).
     instance_seed, max_steps : as :class:`fte.env.TaskEnv`
 
     Returns
@@ -201,20 +203,22 @@ def run_policy_eval(task, policy: str, out, *, episodes: int = 50, seed: int = 0
     with OutputFolder(out, overwrite=overwrite, command="policy-eval") as folder:
         folder.check(list(OUTPUT_NAMES))
         st = Staging(folder)
+        pol = None
         try:
             with rep.stage(f"preparing the {cfg.name} environment"):
                 do_render = bool(cfg.render.enabled if render is None else render)
                 want_videos = do_render if videos is None else bool(videos)
                 env = TaskEnv(cfg, render=render, instance_seed=instance_seed, max_steps=max_steps,
                               render_mode="rgb_array" if want_videos and not do_render else None, quiet=quiet)
-                pol = load_policy(policy, env, policy_kwargs)
-            no = int(n_obs_steps or getattr(pol, "n_obs_steps", DEFAULT_N_OBS_STEPS))
-            na = int(n_action_steps or getattr(pol, "n_action_steps", DEFAULT_N_ACTION_STEPS))
+                pol = load_policy(policy, env, policy_kwargs, python=policy_python)
+            no = int(n_obs_steps or getattr(pol, "n_obs_steps", None) or DEFAULT_N_OBS_STEPS)
+            na = int(n_action_steps or getattr(pol, "n_action_steps", None) or DEFAULT_N_ACTION_STEPS)
             t0 = time.perf_counter()
             ev = evaluate_policy(env, pol, episodes, seed, n_obs_steps=no, n_action_steps=na,
                                  video_dir=st.dir / "videos" if want_videos and env.renderer is not None else None,
                                  reporter=rep)
             res = {"task": cfg.name, "policy": policy, "policy_kwargs": policy_kwargs or {},
+                   "policy_python": None if policy_python is None else str(policy_python),
                    "instance_seed": env.instance_seed, "seeds": list(range(seed, seed + int(episodes))),
                    "render": env.rendering, "n_obs_steps": no, "n_action_steps": na,
                    "rate_hz": env.rate_hz, "max_steps": env.max_steps, "wall_time_s": time.perf_counter() - t0,
@@ -225,6 +229,9 @@ def run_policy_eval(task, policy: str, out, *, episodes: int = 50, seed: int = 0
         except BaseException:
             st.abort()
             raise
+        finally:
+            if callable(getattr(pol, "close", None)):
+                pol.close()  # a worker process
     s = res["summary"]
     lo, hi = s["success_ci95"]
     rep.info(f"{cfg.name}: success {s['successes']}/{s['episodes']} = {s['success_rate']:.1%} "

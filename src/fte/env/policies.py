@@ -117,7 +117,7 @@ def _parse_value(v: str):
         return v
 
 
-def load_policy(spec: str, env, kwargs: dict | None = None):
+def load_policy(spec: str, env, kwargs: dict | None = None, *, python=None):
     """The policy a ``--policy`` SPEC names, built for ``env``.
 
     Parameters
@@ -130,6 +130,10 @@ def load_policy(spec: str, env, kwargs: dict | None = None):
     env : TaskEnv
     kwargs : dict, optional
         Keyword arguments of a class (values given as text are read as JSON where they parse).
+    python : path, optional
+        Load and run the policy in this interpreter instead (a worker process,
+        :class:`fte.env.remote.RemotePolicy`): for policies whose packages cannot be installed
+        beside fte. A class there is built as ``cls(env_info, **kwargs)``.
 
     Raises
     ------
@@ -139,6 +143,10 @@ def load_policy(spec: str, env, kwargs: dict | None = None):
     from pathlib import Path
 
     kwargs = {k: (_parse_value(v) if isinstance(v, str) else v) for k, v in (kwargs or {}).items()}
+    if python is not None:
+        from .remote import RemotePolicy
+
+        return RemotePolicy(python, spec, env, kwargs)
     p = Path(spec)
     if p.exists() and (p.is_dir() or p.suffix == ".ckpt"):
         from .checkpoints import load_checkpoint_policy
@@ -206,8 +214,8 @@ def rollout(env, policy, *, seed: int | None = None, options: dict | None = None
     """
     import time
 
-    no = int(n_obs_steps or getattr(policy, "n_obs_steps", DEFAULT_N_OBS_STEPS))
-    na = int(n_action_steps or getattr(policy, "n_action_steps", DEFAULT_N_ACTION_STEPS))
+    no = int(n_obs_steps or getattr(policy, "n_obs_steps", None) or DEFAULT_N_OBS_STEPS)
+    na = int(n_action_steps or getattr(policy, "n_action_steps", None) or DEFAULT_N_ACTION_STEPS)
     if no < 1 or na < 1:
         raise FteError(f"n_obs_steps and n_action_steps must be >= 1, got {no}, {na}")
     if hasattr(policy, "reset"):
