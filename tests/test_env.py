@@ -388,3 +388,79 @@ def test_wire_messages_round_trip_and_reject_garbage():
         read_message(buf)
     with pytest.raises(ValueError, match="not the policy protocol"):
         read_message(io.BytesIO(b"hello world, a stray print\n"))
+
+
+# -- checkpoint adapters (their packages are not installed here: the torch-free parts) -------------
+
+
+def _adapter(name):
+    from fte.env.checkpoints import _adapter as load_adapter
+
+    return load_adapter(name)
+
+
+#: The Spot fork's push_pick_place_task.yaml shape_meta.obs (cameras at a quarter of its 240x320).
+_SPOT_SHAPE_META = {"images_0": {"shape": [3, 6, 8], "type": "rgb"}, "images_2": {"shape": [3, 6, 8], "type": "rgb"},
+                    "joint_states": {"shape": [7], "type": "low_dim"}, "ee_states": {"shape": [10], "type": "low_dim"}}
+
+
+def test_dp_checkpoint_observations_are_what_their_dataset_feeds_training():
+    """fte's history -> the Spot fork's policy inputs, against SpotZarrImageDataset.__getitem__'s
+    transform written out by hand: zarr rgb_K / lowdim_K under the yaml's K, uint8 (To, H, W, 3) ->
+    float32 (To, 3, H, W) / 255, channels untouched (the env renders in the dataset's order),
+    low-dim as float32; a larger image is area-averaged to shape_meta's size."""
+    dp = _adapter("_dp_checkpoint")
+    rng = np.random.default_rng(3)
+    obs = {"rgb_images_0": rng.integers(0, 256, (2, 6, 8, 3), dtype=np.uint8),
+           "rgb_images_1": rng.integers(0, 256, (2, 6, 8, 3), dtype=np.uint8),
+           "rgb_images_2": rng.integers(0, 256, (2, 12, 16, 3), dtype=np.uint8),  # twice the checkpoint's size
+           "lowdim_joint_states": rng.normal(size=(2, 7)), "lowdim_ee_states": rng.normal(size=(2, 10)).astype(np.float32),
+           "lowdim_object_box": rng.normal(size=(2, 7))}
+    src = dp.obs_sources(_SPOT_SHAPE_META, obs)
+    assert src == {"images_0": "rgb_images_0", "images_2": "rgb_images_2", "joint_states": "lowdim_joint_states",
+                   "ee_states": "lowdim_ee_states"}
+    x = dp.policy_observation(obs, _SPOT_SHAPE_META, src)
+    assert set(x) == set(_SPOT_SHAPE_META) and all(v.dtype == np.float32 for v in x.values())
+    im = obs["rgb_images_0"]
+    ref = np.stack([[im[t, :, :, c] / 255.0 for c in range(3)] for t in range(2)])  # (To, C, H, W)
+    assert x["images_0"].shape == (2, 3, 6, 8) and np.abs(x["images_0"] - ref).max() < 1e-7
+    assert x["images_0"][1, 0, 5, 7] == np.float32(im[1, 5, 7, 0]) / np.float32(255)  # blue first when BGR
+    # 2x2 area average (INTER_AREA at an integer factor), rounded to uint8 before scaling
+    big = obs["rgb_images_2"].astype(np.float64)
+    blocks = big.reshape(2, 6, 2, 8, 2, 3).mean(axis=(2, 4))
+    assert np.abs(x["images_2"] - np.moveaxis(blocks, -1, 1) / 255).max() <= 0.5 / 255 + 1e-7
+    assert np.array_equal(x["joint_states"], obs["lowdim_joint_states"].astype(np.float32))
+    assert np.array_equal(x["ee_states"], obs["lowdim_ee_states"])
+    # the checkpoint trained on the other channel order: reversed
+    y = dp.policy_observation(obs, _SPOT_SHAPE_META, src, flip_channels=True)
+    assert np.array_equal(y["images_0"], x["images_0"][:, ::-1])
+    # an explicit source, an exact key, and a clear error for what is missing
+    assert dp.obs_sources({"cam": {"shape": [3, 6, 8], "type": "rgb"}, "lowdim_ee_states": {"shape": [10]}}, obs,
+                          {"cam": "rgb_images_1"}) == {"cam": "rgb_images_1", "lowdim_ee_states": "lowdim_ee_states"}
+    with pytest.raises(KeyError, match="images_2 .rgb, looked for rgb_images_2 or images_2"):
+        dp.obs_sources(_SPOT_SHAPE_META, [k for k in obs if k != "rgb_images_2"])
+    with pytest.raises(ValueError, match="lowdim_ee_states: expected .To, 10."):
+        dp.policy_observation({**obs, "lowdim_ee_states": obs["lowdim_ee_states"][:, :9]}, _SPOT_SHAPE_META, src)
+
+
+def test_checkpoint_specs_without_their_packages_are_one_line_errors(tmp_path, capsys):
+    """A real .ckpt file / LeRobot folder, in process and in a worker (this interpreter: no torch,
+    no diffusion_policy, no lerobot): one line that names what is missing and where."""
+    import sys
+
+    from fte.cli import main
+
+    ckpt = tmp_path / "latest.ckpt"
+    ckpt.write_bytes(b"not read")
+    folder = tmp_path / "pretrained_model"
+    folder.mkdir()
+    (folder / "config.json").write_text('{"type": "diffusion"}')
+    base = ["policy-eval", "write-a", "--episodes", "1", "--no-render", "--quiet", "--out", str(tmp_path / "x")]
+    for spec, extra, msg in ((ckpt, [], "needs the diffusion_policy package"),
+                             (ckpt, ["--policy-python", sys.executable], "diffusion_policy code in " + sys.executable),
+                             (folder, [], "needs lerobot"),
+                             (folder, ["--policy-python", sys.executable], "needs lerobot")):
+        assert main(base + ["--policy", str(spec), *extra]) == 1
+        err = capsys.readouterr().err.strip()
+        assert msg in err and str(spec) in err and "\n" not in err, err
+    assert not (tmp_path / "x").exists()

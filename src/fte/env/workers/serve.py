@@ -82,6 +82,8 @@ def load(spec: str, kwargs: dict, env_info: dict):
 
 
 def _error(e: BaseException) -> dict:
+    if getattr(e, "one_line", False):  # the adapters' "package X is missing here": the message says it all
+        return {"error": f"{e}"}
     tb = traceback.format_exception(type(e), e, e.__traceback__)
     return {"error": f"{type(e).__name__}: {e}\n" + "".join(tb[-6:])}
 
