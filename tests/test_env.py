@@ -464,3 +464,43 @@ def test_checkpoint_specs_without_their_packages_are_one_line_errors(tmp_path, c
         err = capsys.readouterr().err.strip()
         assert msg in err and str(spec) in err and "\n" not in err, err
     assert not (tmp_path / "x").exists()
+
+
+def test_lerobot_folder_observations_are_what_fte_exports_name():
+    """fte's observation -> a LeRobot policy's input features named as fte's LeRobot export writes
+    them (push-pick-place's meta/info.json: observation.state (10), .state.joint_position (7),
+    .environment_state (7 per object), observation.images.<camera name> [3, H, W]), by hand:
+    RGB (LeRobot's videos) from the environment's BGR, (3, H, W) float32 / 255."""
+    from fte.env.remote import env_info
+
+    lr = _adapter("_lerobot_folder")
+    info = env_info(_env("push-pick-place", render=False))
+    assert info["camera_names"] == {"images_0": "hand", "images_1": "front", "images_2": "frontleft_fisheye"}
+    assert info["channel_order"] == "bgr" and len(info["object_names"]) == 7
+    rng = np.random.default_rng(5)
+    info["observation"] = {**info["observation"], "rgb_images_0": {"shape": [6, 8, 3]}, "rgb_images_2": {"shape": [6, 8, 3]}}
+    feats = {"observation.state": {"type": "STATE", "shape": [10]},
+             "observation.state.joint_position": {"type": "STATE", "shape": [7]},
+             "observation.environment_state": {"type": "ENV", "shape": [49]},
+             "observation.images.hand": {"type": "VISUAL", "shape": [3, 6, 8]},
+             "observation.images.frontleft_fisheye": {"type": "VISUAL", "shape": [3, 6, 8]}}
+    src = lr.feature_sources(feats, info)
+    assert src["observation.images.hand"] == ["rgb_images_0"] and src["observation.state"] == ["lowdim_ee_states"]
+    assert src["observation.images.frontleft_fisheye"] == ["rgb_images_2"]
+    assert src["observation.environment_state"] == [f"lowdim_object_{n}" for n in info["object_names"]]
+    obs = {k: rng.normal(size=v["shape"]).astype(np.float32) for k, v in info["observation"].items()
+           if k.startswith("lowdim_")}
+    obs["rgb_images_0"] = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    obs["rgb_images_2"] = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    x = lr.features_observation(obs, feats, src, to_rgb=True)
+    bgr = obs["rgb_images_0"]
+    ref = np.stack([bgr[:, :, 2], bgr[:, :, 1], bgr[:, :, 0]]) / 255.0  # R, G, B planes
+    assert x["observation.images.hand"].shape == (3, 6, 8) and np.abs(x["observation.images.hand"] - ref).max() < 1e-7
+    box = info["object_names"].index("box")
+    assert np.array_equal(x["observation.environment_state"][7 * box:7 * box + 7], obs["lowdim_object_box"])
+    assert np.array_equal(x["observation.state.joint_position"], obs["lowdim_joint_states"])
+    with pytest.raises(KeyError, match="observation.images.wrist .looked for rgb_wrist"):
+        lr.feature_sources({"observation.images.wrist": {"type": "VISUAL", "shape": [3, 6, 8]}}, info)
+    with pytest.raises(ValueError, match="gives 10 values .lowdim_ee_states., the policy expects .12."):
+        lr.features_observation(obs, {"observation.state": {"type": "STATE", "shape": [12]}},
+                                {"observation.state": ["lowdim_ee_states"]}, to_rgb=True)

@@ -33,15 +33,18 @@ def env_info(env) -> dict:
 
     Keys: ``task``, ``rate_hz`` (control rate, Hz), ``action`` (``delta`` | ``absolute``),
     ``rot6d`` (``columns`` | ``rows``), ``action_dim``, ``observation`` (key -> ``{"shape",
-    "dtype"}`` of one step), ``camera_keys``, ``channel_order`` (of the images), ``joint_names``,
-    ``object_names``.
+    "dtype"}`` of one step), ``camera_keys``, ``camera_names`` (every camera of the task, rendered or
+    not: key -> name, as a LeRobot export names its ``observation.images.<name>``), ``channel_order`` (of the images),
+    ``joint_names``, ``object_names``.
     """
     e = env.unwrapped
     lay = e.layout
+    names = dict(zip(e.cfg.camera_keys, (c.name for c in e.cfg.cameras)))
     return {"task": e.cfg.name, "rate_hz": float(e.rate_hz), "action": lay.action, "rot6d": lay.rot6d,
             "action_dim": int(e.action_space.shape[0]),
             "observation": {k: {"shape": list(s.shape), "dtype": str(s.dtype)} for k, s in e.observation_space.spaces.items()},
-            "camera_keys": list(lay.camera_keys), "channel_order": lay.channel_order,
+            "camera_keys": list(lay.camera_keys), "camera_names": names,
+            "channel_order": lay.channel_order,
             "joint_names": list(lay.joint_names), "object_names": list(lay.object_names)}
 
 
