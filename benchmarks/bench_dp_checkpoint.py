@@ -87,7 +87,8 @@ def main(argv=None) -> int:
         print(f"{fork} is not a checkout of MnAkash/diffusion_policy", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    s: dict = {"fork": str(fork), "python": a.python, "out": str(out)}
+    s: dict = {"fork": str(fork), "python": a.python, "out": str(out), "train_steps": a.train_steps,
+               "infer_steps": a.infer_steps}
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "OMP_NUM_THREADS": str(a.threads),
            "HYDRA_FULL_ERROR": "1"}
 
@@ -168,10 +169,9 @@ def report(s: dict) -> int:
     env_s = sum(ep["env_s"] for ep in e["episodes"])
     print(f"policy-eval: {su['episodes']} episode(s), {steps} control steps, n_obs_steps {e['n_obs_steps']}, "
           f"n_action_steps {e['n_action_steps']}: {calls} policy calls, {pol_s / calls:.2f} s per policy call "
-          f"({s['train_overrides'][6].split('=')[1]} DDPM steps), {env_s / steps:.3f} s per environment step "
+          f"({s['infer_steps']} DDPM steps), {env_s / steps:.3f} s per environment step "
           f"(three cameras rendered), wall {s['eval_wall_s']} s")
-    print(f"  success {su['successes']}/{su['episodes']} (expected 0: the policy has had {len(s.get('train_log', [])) or '?'} "
-          f"logged step(s) of training)")
+    print(f"  success {su['successes']}/{su['episodes']} (expected 0: {s['train_steps']} training steps)")
     print(f"\n{'PASS' if ok else 'FAIL'}: a checkpoint from their save_checkpoint ran closed-loop through the worker")
     return 0 if ok else 1
 

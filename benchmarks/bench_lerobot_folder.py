@@ -1,0 +1,150 @@
+"""A real LeRobot pretrained-policy folder, written by lerobot's own training script on fte's LeRobot
+export of push-pick-place, evaluated closed-loop in the splat by ``fte policy-eval --policy-python``.
+
+    python benchmarks/bench_lerobot_folder.py [--python VENV_PYTHON] [--out DIR] [--data DIR]
+
+lerobot runs in a virtual environment of its own (default ``/tmp/lerobot-venv/bin/python``;
+lerobot 0.6 needs Python >= 3.12, so on Python 3.11 this is 0.4.4, the newest there, which pins
+torch < 2.11: pip downloads torch 2.10 with its CUDA 12 wheels, about 6 GB in all)::
+
+    python -m venv /tmp/lerobot-venv
+    /tmp/lerobot-venv/bin/pip install lerobot==0.4.4
+
+What runs, in order:
+
+1. fte writes the push-pick-place example (``fte synth --example push-pick-place``, 2 demos:
+   ``OUT/data/lerobot``, fte's LeRobot v3.0 export; skipped when ``--data`` has one, e.g.
+   ``bench_dp_checkpoint.py``'s ``OUT/data``).
+2. lerobot's ``lerobot_train.py``, unmodified, in its venv: ``--policy.type=act`` on
+   ``LeRobotDataset(root=OUT/data/lerobot)`` (every feature of the export: the three cameras,
+   ``observation.state``, the joints, the objects' poses), ``--steps`` (default 2) at batch 2
+   on the CPU, videos decoded by PyAV; small-run settings only: ``chunk_size`` 16 /
+   ``n_action_steps`` 8 (instead of ACT's 100: the episodes are 130 steps long), no pretrained
+   ResNet weights (torchvision would download them). It writes
+   ``checkpoints/last/pretrained_model`` (``config.json``, ``model.safetensors``,
+   ``policy_preprocessor.json`` / ``policy_postprocessor.json`` with the dataset's stats).
+3. ``fte policy-eval push-pick-place --policy THAT_FOLDER --policy-python VENV_PYTHON --render
+   --episodes N --max-steps K`` (defaults 1 and 16): lerobot's ``from_pretrained``, its
+   processors and ``select_action`` in the worker, one observation per control step.
+
+Prints what ran and writes ``OUT/summary.json``. Two training steps: success 0 is the expected
+result; the run shows that a real LeRobot folder loads and acts in the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def sh(cmd: list, log: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
+    p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env)
+    log.write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
+    return p
+
+
+def fte_cmd(args: list) -> list:
+    return [sys.executable, "-c", "import sys; from fte.cli import main; sys.exit(main(sys.argv[1:]))", *args]
+
+
+def train_args(root: Path, out: Path, steps: int) -> list[str]:
+    return [f"--dataset.repo_id=fte/push-pick-place", f"--dataset.root={root}", "--dataset.video_backend=pyav",
+            "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
+            "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=16", "--policy.n_action_steps=8",
+            "--batch_size=2", f"--steps={steps}", f"--save_freq={steps}", "--log_freq=1", "--eval_freq=0",
+            "--num_workers=0", "--wandb.enable=false", f"--output_dir={out}", "--job_name=fte_act"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--python", default="/tmp/lerobot-venv/bin/python", help="the lerobot venv's python")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/fte-bench-lerobot"))
+    ap.add_argument("--data", type=Path, help="an fte output folder with lerobot/ (default: OUT/data, made here)")
+    ap.add_argument("--steps", type=int, default=2, help="training steps")
+    ap.add_argument("--episodes", type=int, default=1)
+    ap.add_argument("--max-steps", type=int, default=16)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    out = a.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    s: dict = {"python": a.python, "out": str(out)}
+    env = {**os.environ, "OMP_NUM_THREADS": str(a.threads), "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+
+    print("1. fte writes push-pick-place (its LeRobot export)")
+    data = (a.data or out / "data").resolve()
+    if not (data / "lerobot" / "meta" / "info.json").is_file():
+        p = sh(fte_cmd(["synth", "--example", "push-pick-place", "--out", data, "--num-demos", 2, "--seed", 0,
+                        "--no-plots", "--no-report", "--quiet"]), out / "fte_synth.log")
+        if p.returncode:
+            raise SystemExit(f"fte synth failed, see {out / 'fte_synth.log'}")
+    s["dataset"] = str(data / "lerobot")
+
+    print("2. lerobot's own training script (ACT) on fte's export")
+    run = out / "train"
+    folder = run / "checkpoints" / "last" / "pretrained_model"
+    if not (folder / "config.json").is_file():
+        if run.exists():  # lerobot refuses an existing output_dir without --resume
+            import shutil
+
+            shutil.rmtree(run)
+        t0 = time.perf_counter()
+        p = sh(["nice", "-n", "10", a.python, "-m", "lerobot.scripts.lerobot_train",
+                *train_args(data / "lerobot", run, a.steps)], out / "train.log", env=env)
+        s["train_rc"], s["train_s"] = p.returncode, round(time.perf_counter() - t0, 1)
+        if p.returncode or not (folder / "config.json").is_file():
+            print(f"lerobot_train failed (rc {p.returncode}), see {out / 'train.log'}:\n{p.stderr[-3000:]}")
+            return 1
+    s["folder"] = str(folder)
+    s["files"] = sorted(f.name for f in folder.iterdir())
+    cfg = json.loads((folder / "config.json").read_text())
+    s["policy_type"] = cfg.get("type")
+    s["input_features"] = {k: v.get("shape") for k, v in cfg.get("input_features", {}).items()}
+    log = (out / "train.log").read_text() if (out / "train.log").exists() else ""
+    s["train_log_tail"] = [ln for ln in log.splitlines() if "loss" in ln or "num_learnable_params" in ln][-4:]
+
+    print("3. fte policy-eval with the folder in lerobot's venv")
+    ev = out / "eval"
+    t0 = time.perf_counter()
+    p = sh(fte_cmd(["policy-eval", "push-pick-place", "--policy", folder, "--policy-python", a.python,
+                    "--policy-arg", f"threads={a.threads}", "--render", "--no-videos", "--episodes", a.episodes,
+                    "--max-steps", a.max_steps, "--out", ev, "--overwrite"]), out / "policy_eval.log", env=env)
+    s["eval_rc"], s["eval_wall_s"] = p.returncode, round(time.perf_counter() - t0, 1)
+    if p.returncode:
+        s["eval_error"] = (p.stdout + p.stderr)[-3000:]
+    else:
+        s["eval"] = json.loads((ev / "results.json").read_text())
+    (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))
+    return report(s)
+
+
+def report(s: dict) -> int:
+    print("\n=== summary ===")
+    print(f"LeRobot folder {s['folder']} ({s['policy_type']}, files {s['files']}), written by lerobot_train "
+          f"({s.get('train_s', 'earlier')} s) on {s['dataset']}")
+    print(f"  input features {s['input_features']}")
+    for ln in s["train_log_tail"]:
+        print(f"  their log: {ln.strip()[-160:]}")
+    if s["eval_rc"]:
+        print(f"policy-eval FAILED (rc {s['eval_rc']}):\n{s.get('eval_error')}")
+        return 1
+    e = s["eval"]
+    su = e["summary"]
+    steps = sum(ep["steps"] for ep in e["episodes"])
+    pol_s = sum(ep["policy_s"] for ep in e["episodes"])
+    env_s = sum(ep["env_s"] for ep in e["episodes"])
+    print(f"policy-eval: {su['episodes']} episode(s), {steps} control steps, one select_action per step: "
+          f"{pol_s / steps:.3f} s per policy call (a chunk inferred every {8} calls), {env_s / steps:.3f} s per "
+          f"environment step (three cameras rendered), wall {s['eval_wall_s']} s")
+    print(f"  success {su['successes']}/{su['episodes']} (expected 0: two training steps)")
+    print("\nPASS: a folder from lerobot's own training ran closed-loop through the worker")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
