@@ -23,7 +23,11 @@ What runs, in order:
    ResNet weights (torchvision would download them). It writes
    ``checkpoints/last/pretrained_model`` (``config.json``, ``model.safetensors``,
    ``policy_preprocessor.json`` / ``policy_postprocessor.json`` with the dataset's stats).
-3. ``fte policy-eval push-pick-place --policy THAT_FOLDER --policy-python VENV_PYTHON --render
+3. ``lerobot_folder_worker.py`` in lerobot's venv: fte's adapter's observation mapping
+   (``src/fte/env/workers/_lerobot_folder.py``) against lerobot's ``LeRobotDataset`` decoding
+   fte's export (states equal; images equal up to the video compression, and far off with the
+   channels left in the zarr's BGR), then the folder loaded by the adapter and called once.
+4. ``fte policy-eval push-pick-place --policy THAT_FOLDER --policy-python VENV_PYTHON --render
    --episodes N --max-steps K`` (defaults 1 and 16): lerobot's ``from_pretrained``, its
    processors and ``select_action`` in the worker, one observation per control step.
 
@@ -41,12 +45,29 @@ import sys
 import time
 from pathlib import Path
 
+HERE = Path(__file__).resolve().parent
+ADAPTERS = HERE.parent / "src" / "fte" / "env" / "workers"
+
 
 def sh(cmd: list, log: Path, env: dict | None = None) -> subprocess.CompletedProcess:
     print("  $ " + " ".join(str(c) for c in cmd), flush=True)
     p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env)
     log.write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
     return p
+
+
+def write_frames(zarr_path: Path, dst: Path, rows=(0, 57, -1)) -> None:
+    """Rows of every ``data/`` array of fte's zarr (lerobot's venv has no zarr), with their channel order."""
+    import numpy as np
+    import zarr
+
+    data = zarr.open_group(str(zarr_path), mode="r")["data"]
+    n = data["action"].shape[0]
+    idx = [r % n for r in rows]
+    cam = next(k for k in data.array_keys() if k.startswith("rgb_"))
+    arrays = {k: data[k][...][idx] if not k.startswith("rgb_") else np.stack([data[k][i] for i in idx])
+              for k in data.array_keys()}
+    np.savez(dst, index=np.array(idx), channel_order=np.array(data[cam].attrs.get("channel_order", "rgb")), **arrays)
 
 
 def fte_cmd(args: list) -> list:
@@ -108,7 +129,15 @@ def main(argv=None) -> int:
     log = (out / "train.log").read_text() if (out / "train.log").exists() else ""
     s["train_log_tail"] = [ln for ln in log.splitlines() if "loss" in ln or "num_learnable_params" in ln][-4:]
 
-    print("3. fte policy-eval with the folder in lerobot's venv")
+    print("3. the adapter's observations vs lerobot's LeRobotDataset on fte's export")
+    frames = out / "frames.npz"
+    write_frames(data / "dataset.zarr", frames)
+    p = sh(["nice", "-n", "10", a.python, HERE / "lerobot_folder_worker.py", "--folder", folder, "--run", data,
+            "--frames", frames, "--adapter-dir", ADAPTERS], out / "obs_check.log", env=env)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    s["obs_check"] = json.loads(lines[-1]) if lines else {"ok": False, "error": p.stderr[-2000:]}
+
+    print("4. fte policy-eval with the folder in lerobot's venv")
     ev = out / "eval"
     t0 = time.perf_counter()
     p = sh(fte_cmd(["policy-eval", "push-pick-place", "--policy", folder, "--policy-python", a.python,
@@ -130,6 +159,17 @@ def report(s: dict) -> int:
     print(f"  input features {s['input_features']}")
     for ln in s["train_log_tail"]:
         print(f"  their log: {ln.strip()[-160:]}")
+    oc = s["obs_check"]
+    ok = bool(oc.get("ok"))
+    print(f"observation mapping vs LeRobotDataset: {'agrees' if ok else 'DIFFERS'}"
+          + (f" (zarr {oc['channel_order']}; {oc['n_params'] / 1e6:.1f} M parameters, processors {oc['processors']}, "
+             f"load {oc['load_s']} s, first select_action {oc['first_call_s']} s, action {oc['action_shape']})"
+             if "frames" in oc and "n_params" in oc else f": {oc.get('error')}"))
+    for r in oc.get("frames", []):
+        print(f"  frame {r['index']}: " + "; ".join(
+            f"{k.replace('observation.', '')} " + (f"mean |diff| {v['mean_abs']:.4f} (max {v['max_abs']:.3f}; unswapped "
+                                                   f"{v['mean_abs_unswapped']:.4f}{', gray' if v.get('gray') else ''})" if "mean_abs" in v else f"max |diff| {v['max_abs']:g}")
+            for k, v in r.items() if k != "index"))
     if s["eval_rc"]:
         print(f"policy-eval FAILED (rc {s['eval_rc']}):\n{s.get('eval_error')}")
         return 1
@@ -142,8 +182,8 @@ def report(s: dict) -> int:
           f"{pol_s / steps:.3f} s per policy call (a chunk inferred every {8} calls), {env_s / steps:.3f} s per "
           f"environment step (three cameras rendered), wall {s['eval_wall_s']} s")
     print(f"  success {su['successes']}/{su['episodes']} (expected 0: two training steps)")
-    print("\nPASS: a folder from lerobot's own training ran closed-loop through the worker")
-    return 0
+    print(f"\n{'PASS' if ok else 'FAIL'}: a folder from lerobot's own training ran closed-loop through the worker")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

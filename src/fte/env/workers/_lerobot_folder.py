@@ -221,14 +221,15 @@ class LeRobotFolderPolicy:
         x = features_observation(last, self.features, self.sources, to_rgb=self.to_rgb)
         batch = {k: torch.from_numpy(v).unsqueeze(0) for k, v in x.items()}
         batch["task"] = [self.task]
+        # as lerobot_eval's rollout: the processors outside inference mode, select_action inside
+        if self.pre is not None:
+            batch = self.pre(batch)
+        else:
+            batch = {k: (v.to(self.device) if hasattr(v, "to") else v) for k, v in batch.items()}
         with torch.inference_mode():
-            if self.pre is not None:
-                batch = self.pre(batch)
-            else:
-                batch = {k: (v.to(self.device) if hasattr(v, "to") else v) for k, v in batch.items()}
             act = self.policy.select_action(batch)
-            if self.post is not None:
-                act = self.post(act)
+        if self.post is not None:
+            act = self.post(act)
         return act.detach().to("cpu").numpy().astype(np.float32).reshape(1, -1)
 
 
