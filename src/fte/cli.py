@@ -171,7 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("task", metavar="TASK", help=f"task config (task.yaml) or a built-in example: {', '.join(EXAMPLE_NAMES)}")
     pe.add_argument("--policy", required=True, metavar="SPEC",
                     help="module:callable (a function from an observation history to an action chunk, or a class "
-                         "built as cls(env, **args); module may be a .py path), e.g. fte.env.policies:ExpertReplay")
+                         "built as cls(env, **args); module may be a .py path), e.g. fte.env.policies:ExpertReplay; "
+                         "or a Diffusion Policy workspace .ckpt or a LeRobot pretrained-policy folder (config.json), "
+                         "loaded with their own code (usually with --policy-python)")
     pe.add_argument("--episodes", type=int, default=50, metavar="N", help="episodes, one instance each (default 50)")
     pe.add_argument("--seed", type=int, default=0, metavar="S", help="first instance index (default 0): instances "
                     "S .. S+N-1 of the held-out stream")
@@ -188,7 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="load and run the policy in this interpreter (a venv with torch, lerobot or the Diffusion "
                          "Policy code), as a worker process; SPEC is then resolved there")
     pe.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
-                    help="keyword argument of a policy class (repeatable; values read as JSON where they parse)")
+                    help="keyword argument of a policy class or checkpoint loader (repeatable; values read as JSON "
+                         "where they parse), e.g. dp_code=/path/to/diffusion_policy num_inference_steps=16 device=cuda")
     pe.add_argument("--instance-seed", type=int, metavar="S",
                     help="seed of the instance stream (default: synth.seed + 1000003, disjoint from the datasets')")
     pe.add_argument("--max-steps", type=int, metavar="K", help="episode length in control steps (default: 1.5 x the "

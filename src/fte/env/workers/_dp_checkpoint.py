@@ -10,8 +10,9 @@ Loading is their ``eval.py`` / ``rollout/spot_rollout.py`` (the Spot fork's)::
     policy = workspace.ema_model if cfg.training.use_ema else workspace.model
     policy.eval().to(device)
 
-(the optimizer's state is left out of ``load_payload``: acting does not use it, and for the
-Spot yaml's 278 M-parameter policy it is half of the file).
+(two departures, neither changing the policy: the file is memory-mapped (``mmap=True``) and the
+optimizer's state is left out of ``load_payload``: acting does not use it, and for the Spot yaml's
+278 M-parameter policy it is half of the 4.5 GB file; peak memory 5.1 GB instead of 7.3 here).
 
 Observations: what their ``SpotZarrImageDataset.__getitem__`` feeds training and their Spot
 rollout feeds ``predict_action``, from fte's observation history (the keys of ``dataset.zarr``'s
@@ -206,8 +207,13 @@ class DPCheckpointPolicy:
         if seed is not None:
             torch.manual_seed(int(seed))
         path = Path(path)
-        with open(path, "rb") as f:
-            payload = torch.load(f, pickle_module=dill, map_location="cpu", weights_only=False)
+        # their eval.py: torch.load(open(ckpt, "rb"), pickle_module=dill); memory-mapped here, so
+        # that the optimizer's half of the file (not loaded below) is never read
+        try:
+            payload = torch.load(str(path), pickle_module=dill, map_location="cpu", weights_only=False, mmap=True)
+        except RuntimeError:  # a legacy (not zip) torch file cannot be mapped
+            with open(path, "rb") as f:
+                payload = torch.load(f, pickle_module=dill, map_location="cpu", weights_only=False)
         cfg = payload["cfg"]
         cls = hydra.utils.get_class(cfg._target_)
         ws = cls(cfg, output_dir=str(path.parent))
