@@ -2,8 +2,11 @@
 rendering, and where they go.
 
 For each example, ``--episodes`` expert-replay episodes (held-out instances 0..) are run in one
-environment without rendering and in one rendering both 240x320 cameras (the scene camera with
-the incremental renderer's static checkpoints, the wrist camera) and the Spot Arm; printed per
+environment without rendering and in one rendering the cameras and the Spot Arm: the examples'
+three-camera rig (``--rig examples``: the scene camera at 240x320 with the incremental renderer's
+static checkpoints, the hand camera rendered at its 480x640 sensor size and shrunk to 240x320,
+the body's fisheye likewise, static), or ``--rig two-240x320``, the issue's configuration (the
+scene camera and the hand camera, both rendered at 240x320); printed per
 configuration: wall and CPU seconds per step (everything but the policy: action decoding, IK,
 the physics twin, rendering, observation, success), its parts, and the real-time factor against
 the control period (0.1 s at 10 Hz). The first episode of each environment is a warm-up (numba
@@ -49,9 +52,29 @@ def _timed(obj, name: str, acc: dict, key: str):
     setattr(obj, name, wrap)
 
 
-def measure(name: str, render: bool, episodes: int) -> dict:
+def two_camera_task(name: str):
+    """The example ``name`` with only the scene and hand cameras, both rendered at 320x240 (the
+    hand camera's intrinsics halved, no sensor-size render)."""
+    from fte.config import config_from_dict
+    from fte.env.instances import load_task
+
+    cfg = load_task(name)
+    raw = cfg.model_dump(mode="json", exclude={"base_dir"}, exclude_unset=True)
+    cams = []
+    for c in raw["cameras"]:
+        if c["name"] == "front":
+            cams.append(c)
+        elif c["name"] == "hand":
+            c.pop("sensor", None)
+            c["intrinsics"] = [v / 2 for v in c["intrinsics"]]
+            cams.append(c)
+    raw["cameras"] = cams
+    return config_from_dict(raw, base_dir=cfg.base_dir)
+
+
+def measure(name: str, render: bool, episodes: int, rig: str = "examples") -> dict:
     t0 = time.perf_counter()
-    env = make_env(name, render=render)
+    env = make_env(two_camera_task(name) if rig == "two-240x320" else name, render=render)
     build = time.perf_counter() - t0
     pol = ExpertReplay(env)
     env.instances.prefetch(env.instance_seed, range(episodes + 1))
@@ -85,6 +108,8 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, nargs="+", help="noise levels (m per step) of the noisy replay")
     ap.add_argument("--noise-episodes", type=int, default=30)
     ap.add_argument("--no-speed", action="store_true", help="only the noisy replay")
+    ap.add_argument("--rig", choices=["examples", "two-240x320"], default="examples",
+                    help="the cameras rendered (see the module docstring)")
     a = ap.parse_args(argv)
     if a.noise:
         for name in a.examples:
@@ -102,10 +127,11 @@ def main(argv=None) -> int:
     rows = []
     for name in a.examples:
         for render in ([False] if a.no_render_only else [False, True]):
-            r = measure(name, render, a.episodes)
+            r = measure(name, render, a.episodes, a.rig)
             rows.append(r)
             parts = ", ".join(f"{k} {v[0] * 1e3:.1f} ms" for k, v in sorted(r["parts"].items()))
-            print(f"{name:16s} render={'yes' if render else 'no ':3s} {r['steps']:4d} steps: "
+            cams = f" ({a.rig} rig)" if render else ""
+            print(f"{name:16s} render={'yes' if render else 'no ':3s}{cams} {r['steps']:4d} steps: "
                   f"{r['s_per_step'] * 1e3:6.1f} ms/step wall, {r['cpu_s_per_step'] * 1e3:6.1f} CPU-ms/step "
                   f"({0.1 / r['s_per_step']:.1f}x real time at 10 Hz); {parts}; "
                   f"expert replay {r['successes']}/{r['episodes']}; env built in {r['build_s']:.1f} s", flush=True)
