@@ -332,3 +332,178 @@ def test_policy_eval_bad_specs_are_one_line_errors(tmp_path, capsys):
                      "--out", str(tmp_path / "x"), "--quiet"]) == 1
         assert msg in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_policy_eval_in_a_worker_process_matches_the_same_policy_in_process(tmp_path):
+    """--policy-python runs the policy in another interpreter (here this one, as a real subprocess
+    that imports no fte): the same episodes as in process, a class built from env_info, stdout
+    prints kept off the protocol pipe."""
+    import sys
+    from pathlib import Path
+
+    from fte.cli import main
+
+    pol = Path(__file__).parent / "_env_policies.py"
+    args = ["policy-eval", "write-a", "--episodes", "2", "--seed", "1", "--no-render", "--quiet"]
+    assert main(args + ["--policy", f"{pol}:hold", "--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--policy", f"{pol}:hold", "--policy-python", sys.executable, "--out", str(tmp_path / "b")]) == 0
+    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in "ab")
+    assert b["policy_python"] == sys.executable and (b["n_obs_steps"], b["n_action_steps"]) == (3, 2)
+    for ea, eb in zip(a["episodes"], b["episodes"]):
+        assert ea["steps"] == eb["steps"] and ea["writing_error"] == eb["writing_error"]
+    assert main(args + ["--policy", f"{pol}:ChattyHold", "--policy-arg", "chunk=5", "--policy-python", sys.executable,
+                        "--out", str(tmp_path / "c")]) == 0
+    c = json.loads((tmp_path / "c" / "results.json").read_text())
+    assert (c["n_obs_steps"], c["n_action_steps"]) == (2, 3) and c["summary"]["successes"] == 0
+
+
+def test_policy_worker_failures_are_one_line_errors(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    from fte.cli import main
+
+    pol = Path(__file__).parent / "_env_policies.py"
+    base = ["policy-eval", "write-a", "--episodes", "1", "--no-render", "--quiet", "--out", str(tmp_path / "x")]
+    for extra, msg in (([f"{pol}:broken", "--policy-python", sys.executable], "this policy always fails"),
+                       ([f"{pol}:nothing_here", "--policy-python", sys.executable], "nothing_here"),
+                       ([f"{pol}:hold", "--policy-python", str(tmp_path / "no-python")], "no such interpreter"),
+                       ([str(tmp_path / "m.ckpt"), "--policy-python", sys.executable], "m.ckpt")):
+        assert main(base + ["--policy", *extra]) == 1
+        err = capsys.readouterr().err
+        assert msg in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_wire_messages_round_trip_and_reject_garbage():
+    import io
+
+    from fte.env.workers._wire import read_message, text, write_message
+
+    buf = io.BytesIO()
+    a = np.arange(24, dtype=np.uint8).reshape(2, 3, 4)
+    write_message(buf, {"op": "act", "obs/rgb_images_0": a, "x": np.float32(1.5)})
+    buf.seek(0)
+    m = read_message(buf)
+    assert text(m["op"]) == "act" and m["obs/rgb_images_0"].dtype == np.uint8 and (m["obs/rgb_images_0"] == a).all()
+    assert m["x"] == np.float32(1.5)
+    with pytest.raises(EOFError):
+        read_message(buf)
+    with pytest.raises(ValueError, match="not the policy protocol"):
+        read_message(io.BytesIO(b"hello world, a stray print\n"))
+
+
+# -- checkpoint adapters (their packages are not installed here: the torch-free parts) -------------
+
+
+def _adapter(name):
+    from fte.env.checkpoints import _adapter as load_adapter
+
+    return load_adapter(name)
+
+
+#: The Spot fork's push_pick_place_task.yaml shape_meta.obs (cameras at a quarter of its 240x320).
+_SPOT_SHAPE_META = {"images_0": {"shape": [3, 6, 8], "type": "rgb"}, "images_2": {"shape": [3, 6, 8], "type": "rgb"},
+                    "joint_states": {"shape": [7], "type": "low_dim"}, "ee_states": {"shape": [10], "type": "low_dim"}}
+
+
+def test_dp_checkpoint_observations_are_what_their_dataset_feeds_training():
+    """fte's history -> the Spot fork's policy inputs, against SpotZarrImageDataset.__getitem__'s
+    transform written out by hand: zarr rgb_K / lowdim_K under the yaml's K, uint8 (To, H, W, 3) ->
+    float32 (To, 3, H, W) / 255, channels untouched (the env renders in the dataset's order),
+    low-dim as float32; a larger image is area-averaged to shape_meta's size."""
+    dp = _adapter("_dp_checkpoint")
+    rng = np.random.default_rng(3)
+    obs = {"rgb_images_0": rng.integers(0, 256, (2, 6, 8, 3), dtype=np.uint8),
+           "rgb_images_1": rng.integers(0, 256, (2, 6, 8, 3), dtype=np.uint8),
+           "rgb_images_2": rng.integers(0, 256, (2, 12, 16, 3), dtype=np.uint8),  # twice the checkpoint's size
+           "lowdim_joint_states": rng.normal(size=(2, 7)), "lowdim_ee_states": rng.normal(size=(2, 10)).astype(np.float32),
+           "lowdim_object_box": rng.normal(size=(2, 7))}
+    src = dp.obs_sources(_SPOT_SHAPE_META, obs)
+    assert src == {"images_0": "rgb_images_0", "images_2": "rgb_images_2", "joint_states": "lowdim_joint_states",
+                   "ee_states": "lowdim_ee_states"}
+    x = dp.policy_observation(obs, _SPOT_SHAPE_META, src)
+    assert set(x) == set(_SPOT_SHAPE_META) and all(v.dtype == np.float32 for v in x.values())
+    im = obs["rgb_images_0"]
+    ref = np.stack([[im[t, :, :, c] / 255.0 for c in range(3)] for t in range(2)])  # (To, C, H, W)
+    assert x["images_0"].shape == (2, 3, 6, 8) and np.abs(x["images_0"] - ref).max() < 1e-7
+    assert x["images_0"][1, 0, 5, 7] == np.float32(im[1, 5, 7, 0]) / np.float32(255)  # blue first when BGR
+    # 2x2 area average (INTER_AREA at an integer factor), rounded to uint8 before scaling
+    big = obs["rgb_images_2"].astype(np.float64)
+    blocks = big.reshape(2, 6, 2, 8, 2, 3).mean(axis=(2, 4))
+    assert np.abs(x["images_2"] - np.moveaxis(blocks, -1, 1) / 255).max() <= 0.5 / 255 + 1e-7
+    assert np.array_equal(x["joint_states"], obs["lowdim_joint_states"].astype(np.float32))
+    assert np.array_equal(x["ee_states"], obs["lowdim_ee_states"])
+    # the checkpoint trained on the other channel order: reversed
+    y = dp.policy_observation(obs, _SPOT_SHAPE_META, src, flip_channels=True)
+    assert np.array_equal(y["images_0"], x["images_0"][:, ::-1])
+    # an explicit source, an exact key, and a clear error for what is missing
+    assert dp.obs_sources({"cam": {"shape": [3, 6, 8], "type": "rgb"}, "lowdim_ee_states": {"shape": [10]}}, obs,
+                          {"cam": "rgb_images_1"}) == {"cam": "rgb_images_1", "lowdim_ee_states": "lowdim_ee_states"}
+    with pytest.raises(KeyError, match="images_2 .rgb, looked for rgb_images_2 or images_2"):
+        dp.obs_sources(_SPOT_SHAPE_META, [k for k in obs if k != "rgb_images_2"])
+    with pytest.raises(ValueError, match="lowdim_ee_states: expected .To, 10."):
+        dp.policy_observation({**obs, "lowdim_ee_states": obs["lowdim_ee_states"][:, :9]}, _SPOT_SHAPE_META, src)
+
+
+def test_checkpoint_specs_without_their_packages_are_one_line_errors(tmp_path, capsys):
+    """A real .ckpt file / LeRobot folder, in process and in a worker (this interpreter: no torch,
+    no diffusion_policy, no lerobot): one line that names what is missing and where."""
+    import sys
+
+    from fte.cli import main
+
+    ckpt = tmp_path / "latest.ckpt"
+    ckpt.write_bytes(b"not read")
+    folder = tmp_path / "pretrained_model"
+    folder.mkdir()
+    (folder / "config.json").write_text('{"type": "diffusion"}')
+    base = ["policy-eval", "write-a", "--episodes", "1", "--no-render", "--quiet", "--out", str(tmp_path / "x")]
+    for spec, extra, msg in ((ckpt, [], "needs the diffusion_policy package"),
+                             (ckpt, ["--policy-python", sys.executable], "diffusion_policy code in " + sys.executable),
+                             (folder, [], "needs lerobot"),
+                             (folder, ["--policy-python", sys.executable], "needs lerobot")):
+        assert main(base + ["--policy", str(spec), *extra]) == 1
+        err = capsys.readouterr().err.strip()
+        assert msg in err and str(spec) in err and "\n" not in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_lerobot_folder_observations_are_what_fte_exports_name():
+    """fte's observation -> a LeRobot policy's input features named as fte's LeRobot export writes
+    them (push-pick-place's meta/info.json: observation.state (10), .state.joint_position (7),
+    .environment_state (7 per object), observation.images.<camera name> [3, H, W]), by hand:
+    RGB (LeRobot's videos) from the environment's BGR, (3, H, W) float32 / 255."""
+    from fte.env.remote import env_info
+
+    lr = _adapter("_lerobot_folder")
+    info = env_info(_env("push-pick-place", render=False))
+    assert info["camera_names"] == {"images_0": "hand", "images_1": "front", "images_2": "frontleft_fisheye"}
+    assert info["channel_order"] == "bgr" and len(info["object_names"]) == 7
+    rng = np.random.default_rng(5)
+    info["observation"] = {**info["observation"], "rgb_images_0": {"shape": [6, 8, 3]}, "rgb_images_2": {"shape": [6, 8, 3]}}
+    feats = {"observation.state": {"type": "STATE", "shape": [10]},
+             "observation.state.joint_position": {"type": "STATE", "shape": [7]},
+             "observation.environment_state": {"type": "ENV", "shape": [49]},
+             "observation.images.hand": {"type": "VISUAL", "shape": [3, 6, 8]},
+             "observation.images.frontleft_fisheye": {"type": "VISUAL", "shape": [3, 6, 8]}}
+    src = lr.feature_sources(feats, info)
+    assert src["observation.images.hand"] == ["rgb_images_0"] and src["observation.state"] == ["lowdim_ee_states"]
+    assert src["observation.images.frontleft_fisheye"] == ["rgb_images_2"]
+    assert src["observation.environment_state"] == [f"lowdim_object_{n}" for n in info["object_names"]]
+    obs = {k: rng.normal(size=v["shape"]).astype(np.float32) for k, v in info["observation"].items()
+           if k.startswith("lowdim_")}
+    obs["rgb_images_0"] = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    obs["rgb_images_2"] = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    x = lr.features_observation(obs, feats, src, to_rgb=True)
+    bgr = obs["rgb_images_0"]
+    ref = np.stack([bgr[:, :, 2], bgr[:, :, 1], bgr[:, :, 0]]) / 255.0  # R, G, B planes
+    assert x["observation.images.hand"].shape == (3, 6, 8) and np.abs(x["observation.images.hand"] - ref).max() < 1e-7
+    box = info["object_names"].index("box")
+    assert np.array_equal(x["observation.environment_state"][7 * box:7 * box + 7], obs["lowdim_object_box"])
+    assert np.array_equal(x["observation.state.joint_position"], obs["lowdim_joint_states"])
+    with pytest.raises(KeyError, match="observation.images.wrist .looked for rgb_wrist"):
+        lr.feature_sources({"observation.images.wrist": {"type": "VISUAL", "shape": [3, 6, 8]}}, info)
+    with pytest.raises(ValueError, match="gives 10 values .lowdim_ee_states., the policy expects .12."):
+        lr.features_observation(obs, {"observation.state": {"type": "STATE", "shape": [12]}},
+                                {"observation.state": ["lowdim_ee_states"]}, to_rgb=True)

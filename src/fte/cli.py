@@ -171,7 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("task", metavar="TASK", help=f"task config (task.yaml) or a built-in example: {', '.join(EXAMPLE_NAMES)}")
     pe.add_argument("--policy", required=True, metavar="SPEC",
                     help="module:callable (a function from an observation history to an action chunk, or a class "
-                         "built as cls(env, **args); module may be a .py path), e.g. fte.env.policies:ExpertReplay")
+                         "built as cls(env, **args); module may be a .py path), e.g. fte.env.policies:ExpertReplay; "
+                         "or a Diffusion Policy workspace .ckpt or a LeRobot pretrained-policy folder (config.json), "
+                         "loaded with their own code (usually with --policy-python)")
     pe.add_argument("--episodes", type=int, default=50, metavar="N", help="episodes, one instance each (default 50)")
     pe.add_argument("--seed", type=int, default=0, metavar="S", help="first instance index (default 0): instances "
                     "S .. S+N-1 of the held-out stream")
@@ -184,8 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "n_obs_steps attribute, else 2)")
     pe.add_argument("--n-action-steps", type=int, metavar="K", help="actions executed per policy call (default: the "
                     "policy's n_action_steps attribute, else 8)")
+    pe.add_argument("--policy-python", type=Path, metavar="PYTHON",
+                    help="load and run the policy in this interpreter (a venv with torch, lerobot or the Diffusion "
+                         "Policy code), as a worker process; SPEC is then resolved there")
     pe.add_argument("--policy-arg", action="append", default=[], metavar="KEY=VALUE",
-                    help="keyword argument of a policy class (repeatable; values read as JSON where they parse)")
+                    help="keyword argument of a policy class or checkpoint loader (repeatable; values read as JSON "
+                         "where they parse), e.g. dp_code=/path/to/diffusion_policy num_inference_steps=16 device=cuda")
     pe.add_argument("--instance-seed", type=int, metavar="S",
                     help="seed of the instance stream (default: synth.seed + 1000003, disjoint from the datasets')")
     pe.add_argument("--max-steps", type=int, metavar="K", help="episode length in control steps (default: 1.5 x the "
@@ -499,7 +505,8 @@ def _cmd_policy_eval(a) -> int:
     out = a.out if a.out is not None else Path(f"policy-eval-{cfg.name}")
     res = run_policy_eval(cfg, a.policy, out, episodes=a.episodes, seed=a.seed, render=a.render, videos=a.videos,
                           n_obs_steps=a.n_obs_steps, n_action_steps=a.n_action_steps, policy_kwargs=kwargs,
-                          instance_seed=a.instance_seed, max_steps=a.max_steps, overwrite=a.overwrite, quiet=a.quiet)
+                          instance_seed=a.instance_seed, max_steps=a.max_steps, overwrite=a.overwrite, quiet=a.quiet,
+                          policy_python=a.policy_python)
     if not a.quiet:
         s = res["summary"]
         lo, hi = s["success_ci95"]
