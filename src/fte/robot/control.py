@@ -110,8 +110,9 @@ class Reached:
 @contextlib.contextmanager
 def _one_thread():
     # One sample: the kernels' prange has one iteration, and waking numba's worker threads for
-    # it costs more than the work (measured 16 ms against 2 ms a step on a loaded 2-core
-    # machine). The rows are independent, so the results are the same bits either way.
+    # it costs more than the work (on this loaded 2-core machine: the IK of an environment step
+    # 1.9 -> 0.5 ms with OMP_WAIT_POLICY=PASSIVE, 14 -> 2 ms without). The rows are independent,
+    # so the results are the same bits either way.
     import numba
 
     n = numba.get_num_threads()
