@@ -1,0 +1,442 @@
+"""The paper's table at policy level: the same policy trained on each synthesis method's data,
+scored closed-loop on the same held-out instances (issue 19, parts 2 and 3).
+
+For each task (``--tasks``) and method (``--methods``):
+
+1. **data**: ``fte synth --example TASK --method METHOD --num-demos N --seed 0 --no-render
+   --format dp-zarr --keep-failed`` (low-dimensional; every method draws the same N instances
+   of the same seed: ``--keep-failed`` keeps a demo that fails its task, flagged, instead of
+   redrawing it, so no method gets other instances than another; the policy trains on all N);
+2. **policy**: robomimic's BC (MLP, ``benchmarks/robomimic_worker.py``, run by ``--python``, a
+   venv with ``benchmarks/requirements-policy.txt``) on the data's ``dataset.zarr`` (the
+   control-rate dataset the environment's observations are rows of), one per training seed
+   (``--seeds``), ``--steps`` gradient steps;
+3. **evaluation**: ``fte policy-eval TASK --policy benchmarks/robomimic_worker.py:RobomimicPolicy
+   --policy-arg ckpt=SEED_DIR --policy-python PYTHON --episodes 50 --no-render``: the held-out
+   instances 0..49 (instance seed ``synth.seed + 1000003``, disjoint from the data's), the policy
+   served from its venv through :mod:`fte.env.remote`. Here one environment per task is built
+   once and :func:`fte.env.evaluate.evaluate_policy` (what ``fte policy-eval`` runs) is called
+   per policy, so the 50 instances are synthesized once per task instead of once per row; the
+   command above gives the same episodes (checked: ``--check-cli``).
+
+Everything is written under ``--work`` (default ``/tmp/bench_policy``) and skipped when already
+there (resumable: ``data/dataset.zarr``, ``seed_<s>/model.pth``, ``seed_<s>/eval/results.json``);
+the table is rebuilt from whatever rows exist: ``--table`` (markdown) and its ``.json``.
+
+Statistics (:func:`summarize`), per task and method over the seeds' episodes:
+
+- **success**: per seed k/50 with its Wilson 95 % interval (:func:`fte.env.evaluate.wilson_interval`);
+  pooled over seeds, the pooled count's Wilson interval (seeds x instances as trials);
+- **writing error** (write-a) and **collision rates** (end effector / arm with the density
+  field): the mean over seeds and instances, with a 95 % percentile bootstrap interval over the
+  instances (the per-instance mean over seeds resampled; the training seeds' spread is reported
+  beside it as the per-seed range);
+- **paired comparison** against ``fte`` (``--reference``): the per-instance difference of the
+  seed-averaged metric (the same instance in both), its mean and paired-bootstrap 95 % interval,
+  for success and writing error.
+
+Run (the full table, in the background, resumable)::
+
+    nice python benchmarks/bench_policy.py --python /tmp/rm-venv/bin/python
+    # one row: --tasks write-a --methods trajopt --seeds 0 ; rebuild the table only: --table-only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+ROOT = Path(__file__).resolve().parent.parent
+WORKER = ROOT / "benchmarks" / "robomimic_worker.py"
+POLICY_SPEC = f"{WORKER}:RobomimicPolicy"
+TASKS = ("write-a", "sweep", "push-pick-place")
+METHODS = ("fte", "fte-oa", "trajopt", "planner", "mplib")
+#: The paper's policy-level writing error (write-a), for the README's comparison.
+PAPER_WRITING_ERROR = {"fte": 0.078, "trajopt": 0.129, "mplib": 0.170}
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def _run(cmd: list, log: Path) -> float:
+    """Run ``cmd`` (its output appended to ``log``); raise on failure. Returns the wall time, s."""
+    t0 = time.perf_counter()
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    with open(log, "a") as f:
+        f.write("$ " + " ".join(map(str, cmd)) + "\n")
+        f.flush()
+        r = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env=env)
+    if r.returncode:
+        raise RuntimeError(f"{cmd[:4]} failed (exit {r.returncode}); see {log}")
+    return time.perf_counter() - t0
+
+
+def synth_cmd(task: str, method: str, n: int, seed: int, out: Path) -> list:
+    return [sys.executable, "-m", "fte.cli", "synth", "--example", task, "--method", method, "--num-demos", n,
+            "--seed", seed, "--no-render", "--format", "dp-zarr", "--keep-failed", "--no-plots", "--no-report",
+            "--quiet", "--out", out]
+
+
+def prepare_data(a, task: str, method: str) -> Path:
+    """Synthesize and convert one method's dataset (skipped when there)."""
+    d = a.work / task / method
+    d.mkdir(parents=True, exist_ok=True)
+    data = d / "data"
+    h5 = d / "robomimic.hdf5"
+    if not (data / "dataset.zarr" / "meta").is_dir():
+        _log(f"{task} {method}: synthesizing {a.num_demos} demos")
+        s = _run(synth_cmd(task, method, a.num_demos, a.data_seed, data), d / "log.txt")
+        (d / "synth_s.txt").write_text(f"{s:.1f}\n")
+    if not h5.is_file():
+        _run([a.python, WORKER, "convert", data / "dataset.zarr", h5], d / "log.txt")
+    return h5
+
+
+def train_cmd(a, h5: Path, out: Path, seed: int) -> list:
+    return [a.python, WORKER, "train", h5, out, "--seed", seed, "--steps", a.steps, "--batch-size", a.batch_size,
+            "--hidden", *a.hidden, "--lr", a.lr]
+
+
+def train(a, task: str, method: str, h5: Path, seed: int) -> Path:
+    out = a.work / task / method / f"seed_{seed}"
+    if not (out / "model.pth").is_file():
+        _log(f"{task} {method} seed {seed}: training {a.steps} steps")
+        _run(["nice", "-n", "10", *train_cmd(a, h5, out, seed)], a.work / task / method / "log.txt")
+    return out
+
+
+def policy_eval_cmd(a, task: str, ckpt: Path, out: Path) -> list:
+    """The ``fte policy-eval`` command that gives one row's episodes."""
+    return ["fte", "policy-eval", task, "--policy", POLICY_SPEC, "--policy-arg", f"ckpt={ckpt}", "--policy-python",
+            a.python, "--episodes", a.episodes, "--no-render", "--quiet", "--out", out]
+
+
+def evaluate(a, env, task: str, ckpt: Path) -> dict:
+    """One policy on the task's held-out instances 0 .. episodes-1; writes ``ckpt/eval/results.json``
+    (what ``fte policy-eval`` writes there, less report.html)."""
+    from fte.env.evaluate import evaluate_policy
+    from fte.env.policies import load_policy
+
+    path = ckpt / "eval" / "results.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    _log(f"{task} {ckpt.parent.name} {ckpt.name}: evaluating on {a.episodes} instances")
+    e = env.unwrapped
+    pol = load_policy(POLICY_SPEC, env, {"ckpt": str(ckpt)}, python=a.python)
+    try:
+        t0 = time.perf_counter()
+        ev = evaluate_policy(env, pol, a.episodes, 0, n_obs_steps=pol.n_obs_steps, n_action_steps=pol.n_action_steps)
+        wall = time.perf_counter() - t0
+    finally:
+        pol.close()
+    res = {"task": task, "policy": POLICY_SPEC, "policy_kwargs": {"ckpt": str(ckpt)}, "policy_python": str(a.python),
+           "instance_seed": e.instance_seed, "seeds": list(range(a.episodes)), "render": False,
+           "n_obs_steps": pol.n_obs_steps, "n_action_steps": pol.n_action_steps, "rate_hz": e.rate_hz,
+           "max_steps": e.max_steps, "wall_time_s": wall, "summary": ev["summary"], "episodes": ev["episodes"],
+           "command": " ".join(map(str, policy_eval_cmd(a, task, ckpt, ckpt / "eval")))}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    os.replace(tmp, path)
+    s = ev["summary"]
+    _log(f"  success {s['successes']}/{s['episodes']}" +
+         (f", writing error {s['writing_error']['mean']:.3f}" if "writing_error" in s else "") + f" ({wall:.0f} s)")
+    return res
+
+
+def dump_instances(env, episodes: int, path: Path) -> dict:
+    """The held-out instances' object poses (task frame: x, y, z m, yaw deg), for the per-instance
+    diagnostics (written once per task)."""
+    from scipy.spatial.transform import Rotation
+
+    if path.is_file():
+        return json.loads(path.read_text())
+    e = env.unwrapped
+    e.instances.prefetch(e.instance_seed, range(episodes))
+    out = {}
+    for i in range(episodes):
+        ref = e.instances.get(e.instance_seed, i)
+        out[str(i)] = {nm: [*map(float, m[:3, 3]), float(Rotation.from_matrix(m[:3, :3]).as_euler("xyz", degrees=True)[2])]
+                       for nm, m in ref.initial_poses.items()}
+        out[str(i)]["_start"] = [*map(float, ref.pos[0])]
+    path.write_text(json.dumps(out, indent=1))
+    return out
+
+
+# -- statistics ---------------------------------------------------------------------------------
+
+
+def bootstrap_mean_ci(x: np.ndarray, n_boot: int = 10000, seed: int = 0, level: float = 0.95) -> tuple:
+    """Percentile bootstrap interval of the mean of ``x`` (n,), resampling its entries."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), (n_boot, len(x)))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def _per_instance(rows: list, key: str) -> np.ndarray | None:
+    """(seeds, instances) matrix of an episode metric (bool -> 0/1), instances in index order."""
+    mats = []
+    for r in rows:
+        eps = sorted(r["episodes"], key=lambda e: e["instance_index"])
+        if any(key not in e for e in eps):
+            return None
+        mats.append([float(e[key]) for e in eps])
+    return np.asarray(mats) if mats else None
+
+
+METRICS = (("success", "success"), ("writing_error", "writing error"), ("ee_collided", "EE collision"),
+           ("arm_collided", "arm collision"))
+
+
+def summarize(rows: list) -> dict:
+    """One method's rows (one results.json per training seed) -> the table's statistics."""
+    from fte.env.evaluate import wilson_interval
+
+    out = {"seeds": [r["train_seed"] for r in rows], "episodes_per_seed": [len(r["episodes"]) for r in rows]}
+    succ = [r["summary"]["successes"] for r in rows]
+    n = [r["summary"]["episodes"] for r in rows]
+    out["success_per_seed"] = [{"seed": r["train_seed"], "successes": s, "episodes": k, "rate": s / k,
+                                "wilson95": list(wilson_interval(s, k))} for r, s, k in zip(rows, succ, n)]
+    out["success_pooled"] = {"successes": int(sum(succ)), "episodes": int(sum(n)), "rate": sum(succ) / sum(n),
+                             "wilson95": list(wilson_interval(sum(succ), sum(n)))}
+    for key, _ in METRICS:
+        m = _per_instance(rows, key)
+        if m is None:
+            continue
+        inst = m.mean(axis=0)
+        out[key] = {"mean": float(m.mean()), "ci95": list(bootstrap_mean_ci(inst)),
+                    "per_seed": [float(v) for v in m.mean(axis=1)]}
+    return out
+
+
+def paired(rows: list, ref_rows: list, key: str) -> dict | None:
+    """Per-instance difference (method - reference) of the seed-averaged ``key``: mean, paired
+    bootstrap 95 % interval, instances."""
+    a, b = _per_instance(rows, key), _per_instance(ref_rows, key)
+    if a is None or b is None or a.shape[1] != b.shape[1]:
+        return None
+    d = a.mean(axis=0) - b.mean(axis=0)
+    lo, hi = bootstrap_mean_ci(d, seed=1)
+    return {"mean_diff": float(d.mean()), "ci95": [lo, hi], "instances": int(len(d))}
+
+
+# -- data diagnostics (part 4: what in a method's data helps or hurts) ---------------------------------
+
+
+def data_stats(task_dir: Path, method: str) -> dict:
+    """What the method's dataset looks like: the synthesis metrics (task success, validity,
+    writing error, collisions of the data) and the motion the policy has to imitate."""
+    d = task_dir / method / "data"
+    out: dict = {}
+    mp = d / "metrics.json"
+    if mp.is_file():
+        m = json.loads(mp.read_text())
+        s = m.get("summary", {})
+        for k in ("task_success", "valid", "writing_error", "collided", "arm_collided", "dtw_pos_m", "robot_feasible"):
+            if k in s and isinstance(s[k], dict):
+                out[k] = s[k].get("mean")
+        out["synthesis_time_per_demo_s"] = m.get("synthesis_time_per_demo_s")
+        out["num_demos"] = m.get("num_demos")
+    zp = d / "dataset.zarr"
+    if (zp / "meta").is_dir():
+        try:
+            import zarr
+
+            z = zarr.open_group(str(zp), mode="r")
+            ends = np.asarray(z["meta/episode_ends"][:])
+            ee = np.asarray(z["data/lowdim_ee_states"][:], dtype=np.float64)
+            act = np.asarray(z["data/action"][:], dtype=np.float64)
+            starts = np.concatenate([[0], ends[:-1]])
+            rate = 10.0
+            az, lens, step = [], [], []
+            for a0, b0 in zip(starts, ends):
+                z_ = ee[a0:b0, 2]
+                if len(z_) > 2:
+                    az.append(np.abs(np.diff(z_, 2)).max() * rate * rate)
+                lens.append(b0 - a0)
+                step.append(np.linalg.norm(act[a0:b0, :3], axis=1).mean())
+            out["peak_vertical_accel_m_s2_median"] = float(np.median(az))
+            out["episode_length_steps_mean"] = float(np.mean(lens))
+            out["action_step_m_mean"] = float(np.mean(step))
+        except Exception as e:  # a diagnostic only: say why it is missing
+            out["zarr_error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
+# -- table --------------------------------------------------------------------------------------
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}"
+
+
+def collect(work: Path, tasks, methods) -> dict:
+    res: dict = {}
+    for t in tasks:
+        for m in methods:
+            rows = []
+            for sd in sorted((work / t / m).glob("seed_*")):
+                p = sd / "eval" / "results.json"
+                if p.is_file():
+                    r = json.loads(p.read_text())
+                    r["train_seed"] = int(sd.name.split("_")[1])
+                    info = sd / "train.json"
+                    r["train"] = json.loads(info.read_text()) if info.is_file() else {}
+                    rows.append(r)
+            if rows:
+                res.setdefault(t, {})[m] = rows
+    return res
+
+
+def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str, dict]:
+    """Markdown and JSON of every row under ``work``."""
+    res = collect(work, tasks, methods)
+    out: dict = {"tasks": {}}
+    md = []
+    for t, by_m in res.items():
+        tj = {}
+        md.append(f"\n### {t}\n")
+        has_we = any("writing_error" in e for rows in by_m.values() for r in rows for e in r["episodes"])
+        head = ["method", "seeds", "success per seed (Wilson 95 %)", "success pooled (Wilson 95 %)"]
+        if has_we:
+            head += ["writing error (bootstrap 95 %)", "per seed"]
+        head += ["EE / arm collision rate (bootstrap 95 %)"]
+        if reference in by_m:
+            head += [f"paired vs {reference}: success diff" + (", writing error diff" if has_we else "")]
+        head += ["data: task success / valid" + (" / writing error" if has_we else "")]
+        md.append("| " + " | ".join(head) + " |")
+        md.append("|" + "---|" * len(head))
+        for m in methods:
+            if m not in by_m:
+                continue
+            rows = sorted(by_m[m], key=lambda r: r["train_seed"])
+            s = summarize(rows)
+            pr = {}
+            if reference in by_m and m != reference:
+                for key in ("success", "writing_error"):
+                    pr[key] = paired(rows, sorted(by_m[reference], key=lambda r: r["train_seed"]), key)
+            s["paired_vs_" + reference] = pr
+            s["data"] = data_stats(work / t, m)
+            s["train"] = {"steps": rows[0]["train"].get("steps"), "train_s": [r["train"].get("train_s") for r in rows]}
+            s["eval_wall_s"] = [r.get("wall_time_s") for r in rows]
+            s["commands"] = [r.get("command") for r in rows]
+            tj[m] = s
+            per = ", ".join(f"{x['successes']}/{x['episodes']} ({_pct(x['wilson95'][0])}–{_pct(x['wilson95'][1])} %)"
+                            for x in s["success_per_seed"])
+            sp = s["success_pooled"]
+            cells = [m, str(len(rows)), per,
+                     f"{_pct(sp['rate'])} % ({_pct(sp['wilson95'][0])}–{_pct(sp['wilson95'][1])} %)"]
+            if has_we:
+                w = s.get("writing_error")
+                cells += [f"{w['mean']:.3f} ({w['ci95'][0]:.3f}–{w['ci95'][1]:.3f})" if w else "—",
+                          ", ".join(f"{v:.3f}" for v in w["per_seed"]) if w else "—"]
+            col = []
+            for key in ("ee_collided", "arm_collided"):
+                c = s.get(key)
+                col.append(f"{_pct(c['mean'])} % ({_pct(c['ci95'][0])}–{_pct(c['ci95'][1])})" if c else "—")
+            cells.append(" / ".join(col))
+            if reference in by_m:
+                if m == reference:
+                    cells.append("—")
+                else:
+                    parts = []
+                    for key, fmt in (("success", lambda v: f"{100 * v:+.1f} pt"), ("writing_error", lambda v: f"{v:+.3f}")):
+                        p = pr.get(key)
+                        if p and (key != "writing_error" or has_we):
+                            parts.append(f"{fmt(p['mean_diff'])} ({fmt(p['ci95'][0])} … {fmt(p['ci95'][1])})")
+                    cells.append("; ".join(parts) or "—")
+            ds = s["data"]
+            dcell = " / ".join(_pct(ds[k]) + " %" if ds.get(k) is not None else "—" for k in ("task_success", "valid"))
+            if has_we:
+                dcell += f" / {ds['writing_error']:.3f}" if ds.get("writing_error") is not None else " / —"
+            cells.append(dcell)
+            md.append("| " + " | ".join(cells) + " |")
+        out["tasks"][t] = tj
+    return "\n".join(md) + "\n", out
+
+
+def check_cli(a, task: str, method: str, seed: int) -> None:
+    """Run one row's ``fte policy-eval`` command and compare its episodes with the benchmark's."""
+    ckpt = a.work / task / method / f"seed_{seed}"
+    ours = json.loads((ckpt / "eval" / "results.json").read_text())
+    out = a.work / "cli_check" / f"{task}_{method}_{seed}"
+    cmd = policy_eval_cmd(a, task, ckpt, out)
+    cmd = [sys.executable, "-m", "fte.cli", *cmd[1:]]
+    _run(cmd, a.work / "cli_check.log")
+    cli = json.loads((out / "results.json").read_text())
+    diffs = [(x["instance_index"], x.get("writing_error"), y.get("writing_error"), x["success"], y["success"])
+             for x, y in zip(ours["episodes"], cli["episodes"])
+             if x["success"] != y["success"] or abs(x.get("writing_error", 0) - y.get("writing_error", 0)) > 1e-9]
+    _log(f"cli check {task} {method} seed {seed}: {len(ours['episodes'])} episodes, {len(diffs)} differ {diffs[:5]}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds")
+    p.add_argument("--num-demos", type=int, default=64)
+    p.add_argument("--data-seed", type=int, default=0, help="fte synth --seed, the same for every method")
+    p.add_argument("--steps", type=int, default=5000, help="gradient steps per policy")
+    p.add_argument("--batch-size", type=int, default=100)
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="BC-MLP layer widths")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (robomimic's default 1e-4 is "
+                   "for runs 10-100x longer)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--python", type=Path, default=Path("/tmp/rm-venv/bin/python"),
+                   help="the venv with benchmarks/requirements-policy.txt")
+    p.add_argument("--work", type=Path, default=Path("/tmp/bench_policy"))
+    p.add_argument("--table", type=Path, default=ROOT / "benchmarks" / "results" / "policy_table.md")
+    p.add_argument("--reference", default="fte", choices=METHODS)
+    p.add_argument("--table-only", action="store_true")
+    p.add_argument("--check-cli", nargs=3, metavar=("TASK", "METHOD", "SEED"),
+                   help="re-run one row with the fte policy-eval command and compare")
+    a = p.parse_args(argv)
+    a.work = a.work.resolve()
+    if a.check_cli:
+        check_cli(a, a.check_cli[0], a.check_cli[1], int(a.check_cli[2]))
+        return 0
+    if not a.table_only:
+        from fte.env import make_env
+
+        for t in a.tasks:
+            h5 = {m: prepare_data(a, t, m) for m in a.methods}
+            env = make_env(t, render=False)
+            dump_instances(env, a.episodes, a.work / t / "instances.json")
+            for s in a.seeds:
+                for m in a.methods:
+                    ckpt = train(a, t, m, h5[m], s)
+                    evaluate(a, env, t, ckpt)
+                    write_table(a)
+    write_table(a)
+    return 0
+
+
+def write_table(a) -> None:
+    md, js = build_table(a.work, TASKS, METHODS, a.reference)
+    js["settings"] = {"num_demos": a.num_demos, "data_seed": a.data_seed, "steps": a.steps, "batch_size": a.batch_size,
+                      "hidden": a.hidden, "lr": a.lr, "episodes": a.episodes, "python": str(a.python),
+                      "policy": "robomimic BC (MLP), n_obs_steps 1, n_action_steps 1"}
+    a.table.parent.mkdir(parents=True, exist_ok=True)
+    head = (f"Policy-level comparison (benchmarks/bench_policy.py): robomimic BC-MLP {a.hidden}, {a.steps} steps, "
+            f"{a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per policy.\n")
+    a.table.write_text(head + md)
+    a.table.with_suffix(".json").write_text(json.dumps(js, indent=1))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
