@@ -7,9 +7,11 @@ For each task (``--tasks``) and method (``--methods``):
    --format dp-zarr --keep-failed`` (low-dimensional; every method draws the same N instances
    of the same seed: ``--keep-failed`` keeps a demo that fails its task, flagged, instead of
    redrawing it, so no method gets other instances than another; the policy trains on all N);
-2. **policy**: robomimic's BC (MLP, ``benchmarks/robomimic_worker.py``, run by ``--python``, a
+2. **policy**: robomimic's BC-MLP (``benchmarks/robomimic_worker.py``, run by ``--python``, a
    venv with ``benchmarks/requirements-policy.txt``) on the data's ``dataset.zarr`` (the
-   control-rate dataset the environment's observations are rows of), one per training seed
+   control-rate dataset the environment's observations are rows of): 2 observation frames in,
+   a chunk of 8 absolute end-effector targets out (executed as the dataset's delta actions), the
+   control step as an input (the worker's docstring says why); one per training seed
    (``--seeds``), ``--steps`` gradient steps;
 3. **evaluation**: ``fte policy-eval TASK --policy benchmarks/robomimic_worker.py:RobomimicPolicy
    --policy-arg ckpt=SEED_DIR --policy-python PYTHON --episodes 50 --no-render``: the held-out
@@ -97,9 +99,36 @@ def prepare_data(a, task: str, method: str) -> Path:
         _log(f"{task} {method}: synthesizing {a.num_demos} demos")
         s = _run(synth_cmd(task, method, a.num_demos, a.data_seed, data), d / "log.txt")
         (d / "synth_s.txt").write_text(f"{s:.1f}\n")
+    n = json.loads((data / "metrics.json").read_text()).get("num_demos")
+    if n != a.num_demos:
+        raise SystemExit(f"{data} holds {n} demos, not --num-demos {a.num_demos}: use another --work")
     if not h5.is_file():
         _run([a.python, WORKER, "convert", data / "dataset.zarr", h5], d / "log.txt")
     return h5
+
+
+def data_digest(task_dir: Path, method: str) -> str:
+    """SHA-256 of a method's dataset.zarr arrays (actions and observations, not the metadata)."""
+    import hashlib
+
+    import zarr
+
+    z = zarr.open_group(str(task_dir / method / "data" / "dataset.zarr"), mode="r")
+    h = hashlib.sha256()
+    for k in ["meta/episode_ends"] + sorted(f"data/{k}" for k in z["data"].array_keys()):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(z[k][:]).tobytes())
+    return h.hexdigest()
+
+
+def same_data_as(a, task: str, method: str, methods) -> str | None:
+    """An earlier method in ``methods`` whose dataset is identical to ``method``'s (write-a's fte and
+    fte-oa: nothing near the board for the avoidance to avoid), else None."""
+    dig = {m: data_digest(a.work / task, m) for m in methods[:methods.index(method) + 1]}
+    for m in methods[:methods.index(method)]:
+        if dig[m] == dig[method]:
+            return m
+    return None
 
 
 def train_cmd(a, h5: Path, out: Path, seed: int) -> list:
@@ -338,7 +367,10 @@ def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str
             per = ", ".join(f"{x['successes']}/{x['episodes']} ({_pct(x['wilson95'][0])}–{_pct(x['wilson95'][1])} %)"
                             for x in s["success_per_seed"])
             sp = s["success_pooled"]
-            cells = [m, str(len(rows)), per,
+            twin = rows[0].get("same_data_as")
+            if twin:
+                s["same_data_as"] = twin
+            cells = [f"{m} (data identical to {twin}'s: its rows)" if twin else m, str(len(rows)), per,
                      f"{_pct(sp['rate'])} % ({_pct(sp['wilson95'][0])}–{_pct(sp['wilson95'][1])} %)"]
             if has_we:
                 w = s.get("writing_error")
@@ -369,6 +401,21 @@ def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str
     return "\n".join(md) + "\n", out
 
 
+def copy_row(a, task: str, src: str, dst: str, seed: int) -> None:
+    """``dst``'s data is byte-identical to ``src``'s: training (same seed, one thread, CPU) and
+    evaluation are deterministic, so ``src``'s row is ``dst``'s; copied, marked ``same_data_as``."""
+    s_dir, d_dir = a.work / task / src / f"seed_{seed}", a.work / task / dst / f"seed_{seed}"
+    p = d_dir / "eval" / "results.json"
+    if p.is_file() or not (s_dir / "eval" / "results.json").is_file():
+        return
+    _log(f"{task} {dst} seed {seed}: data identical to {src}'s, its row copied")
+    r = json.loads((s_dir / "eval" / "results.json").read_text())
+    r["same_data_as"] = src
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(r, indent=1))
+    (d_dir / "train.json").write_text((s_dir / "train.json").read_text())
+
+
 def check_cli(a, task: str, method: str, seed: int) -> None:
     """Run one row's ``fte policy-eval`` command and compare its episodes with the benchmark's."""
     ckpt = a.work / task / method / f"seed_{seed}"
@@ -389,9 +436,9 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="training seeds")
-    p.add_argument("--num-demos", type=int, default=64)
+    p.add_argument("--num-demos", type=int, default=256)
     p.add_argument("--data-seed", type=int, default=0, help="fte synth --seed, the same for every method")
-    p.add_argument("--steps", type=int, default=5000, help="gradient steps per policy")
+    p.add_argument("--steps", type=int, default=10000, help="gradient steps per policy")
     p.add_argument("--batch-size", type=int, default=100)
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="BC-MLP layer widths")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (robomimic's default 1e-4 is "
@@ -417,8 +464,12 @@ def main(argv=None) -> int:
             h5 = {m: prepare_data(a, t, m) for m in a.methods}
             env = make_env(t, render=False)
             dump_instances(env, a.episodes, a.work / t / "instances.json")
+            twin = {m: same_data_as(a, t, m, list(a.methods)) for m in a.methods}
             for s in a.seeds:
                 for m in a.methods:
+                    if twin[m] is not None:  # identical data, same seed: the same policy and episodes
+                        copy_row(a, t, twin[m], m, s)
+                        continue
                     ckpt = train(a, t, m, h5[m], s)
                     evaluate(a, env, t, ckpt)
                     write_table(a)
@@ -430,7 +481,7 @@ def write_table(a) -> None:
     md, js = build_table(a.work, TASKS, METHODS, a.reference)
     js["settings"] = {"num_demos": a.num_demos, "data_seed": a.data_seed, "steps": a.steps, "batch_size": a.batch_size,
                       "hidden": a.hidden, "lr": a.lr, "episodes": a.episodes, "python": str(a.python),
-                      "policy": "robomimic BC (MLP), n_obs_steps 1, n_action_steps 1"}
+                      "policy": "robomimic BC-MLP, n_obs_steps 2, n_action_steps 8 (absolute targets -> delta actions), control-step input"}
     a.table.parent.mkdir(parents=True, exist_ok=True)
     head = (f"Policy-level comparison (benchmarks/bench_policy.py): robomimic BC-MLP {a.hidden}, {a.steps} steps, "
             f"{a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per policy.\n")

@@ -10,22 +10,33 @@ numpy < 2, fte needs numpy >= 2, so fte is never imported here). Driven by
     layout: ``data/demo_<i>/obs/<key>``, ``next_obs/<key>``, ``actions``, ``rewards``, ``dones``,
     ``num_samples``, and ``data.attrs["env_args"]`` (what
     ``robomimic.utils.file_utils.get_env_metadata_from_dataset`` reads). robomimic's BC actor ends
-    in a tanh, so the actions are stored min-max scaled to [-1, 1] per dimension (as Diffusion
-    Policy normalises them) and the scale is kept in ``data.attrs["fte_action_scale"]``.
+    in a tanh, so the targets are stored min-max scaled to [-1, 1] per dimension (as Diffusion
+    Policy normalises them); the scale, the observations' normalisation and the settings are kept
+    in ``data.attrs["fte_action_scale"]`` (and the training's ``train.json``).
 ``train HDF5 OUT_DIR --seed S --steps N``
     robomimic BC (``config_factory("bc")``, ``algo_factory``, ``SequenceDataset``,
     ``TrainUtils.run_epoch``, ``TrainUtils.save_model``: robomimic's own training step, the
-    ``scripts/train.py`` loop without its env rollouts), observations normalised by robomimic
-    (``hdf5_normalize_obs``); writes ``OUT_DIR/model.pth`` and ``OUT_DIR/train.json``.
+    ``scripts/train.py`` loop without its env rollouts; ``--arch mlp`` BC-MLP, ``--arch rnn``
+    BC-RNN), on the observations the conversion z-scored; writes ``OUT_DIR/model.pth`` and ``OUT_DIR/train.json``.
 ``policy``: :class:`RobomimicPolicy`
     the trained checkpoint as an ``fte policy-eval`` policy (``module:callable`` protocol),
     loaded with ``FileUtils.policy_from_checkpoint``; served to the environment through fte's
     policy-worker bridge.
 
-Observation keys: every low-dimensional key of the dataset (``lowdim_ee_states``,
-``lowdim_joint_states``, ``lowdim_object_<name>``); one observation per decision
-(``n_obs_steps = 1``: robomimic's BC-MLP conditions on the current frame) and one action per
-call (``n_action_steps = 1``: it predicts one).
+The policy (the same for every method's data; settings in :func:`convert`, :func:`train`):
+
+- inputs: every low-dimensional key of the dataset (``lowdim_ee_states``,
+  ``lowdim_joint_states``, ``lowdim_object_<name>``) at the current and the previous control step
+  (Diffusion Policy's ``n_obs_steps = 2``, given to the MLP as ``<key>_prev1`` inputs), z-scored
+  with a floor on the spread (``STD_FLOOR``), and the control step since the episode's start
+  (``step``; the policy counts the steps it has executed);
+- outputs: a chunk of 8 end-effector targets (Diffusion Policy's ``n_action_steps = 8``, one
+  80-wide output), each the absolute ``[pos, rot6d, gripper]`` the corresponding stored action
+  leads to; :class:`RobomimicPolicy` turns them into the dataset's delta actions from the
+  observed pose (``_deltas``; exact on the data to 5e-8). Why absolute and why the step input:
+  with delta targets, with one frame, or without the floor, the BC-MLP trained here left
+  write-a's board within 30-40 steps (writing error 0.93-0.98 on 10 held-out boards, against
+  0.60 with all three; see the README's Policy-level comparison).
 """
 
 from __future__ import annotations
@@ -39,29 +50,76 @@ import time
 
 import numpy as np
 
+#: Smallest spread an observation entry is normalised by (its units: m, rad, quaternion, open fraction).
+STD_FLOOR = 0.01
 ENV_META = {"env_name": "fte", "type": 1, "env_kwargs": {}}  # robomimic needs one; never built here
 
 
-def _zarr_episodes(path: str):
+def _zarr_episodes(path: str, prefixes=("lowdim_",)):
     import zarr
 
     z = zarr.open(path, mode="r")
-    keys = sorted(k for k in z["data"].array_keys() if k.startswith("lowdim_"))
+    keys = sorted(k for k in z["data"].array_keys() if k.startswith(tuple(prefixes)))
     ends = np.asarray(z["meta/episode_ends"][:])
     data = {k: np.asarray(z["data"][k][:], dtype=np.float32) for k in keys}
     act = np.asarray(z["data/action"][:], dtype=np.float32)
     return keys, ends, data, act
 
 
-def convert(zarr_path: str, out: str) -> dict:
-    """fte dataset.zarr -> robomimic hdf5 (see the module docstring). Returns the action scale."""
-    import h5py
+def _shift(x: np.ndarray, j: int) -> np.ndarray:
+    """``x`` delayed by ``j`` rows, the first row repeated (as the environment's history starts)."""
+    return np.concatenate([np.repeat(x[:1], j, axis=0), x[:len(x) - j]]) if j else x
 
-    keys, ends, data, act = _zarr_episodes(zarr_path)
+
+def _chunks(x: np.ndarray, k: int) -> np.ndarray:
+    """(T, A) -> (T, k * A): row t holds actions t .. t+k-1, the last row repeated past the end
+    (the stored last row is the layout's zero motion)."""
+    pad = np.concatenate([x, np.repeat(x[-1:], k - 1, axis=0)])
+    return np.concatenate([pad[j:j + len(x)] for j in range(k)], axis=1)
+
+
+def convert(zarr_path: str, out: str, n_obs: int = 2, chunk: int = 8, prefixes=("lowdim_",),
+            target: str = "absolute", phase: bool = True) -> dict:
+    """fte dataset.zarr -> robomimic hdf5 (see the module docstring). Returns the action scale.
+
+    ``n_obs`` frames per observation (the current one and ``n_obs - 1`` earlier ones, as keys
+    ``<key>_prev<j>``) and ``chunk`` actions per label (``actions`` (T, chunk x 10)): robomimic's
+    BC-MLP maps one observation to one action vector, so Diffusion Policy's 2-frame history and
+    8-action chunk are given to it as wider inputs and outputs.
+
+    ``target``: ``delta``, the stored actions; ``absolute``, the end-effector state each stored
+    action leads to (``lowdim_ee_states`` of the next sample: position, rot6d, gripper), which
+    :class:`RobomimicPolicy` turns back into the layout's delta actions from the observed pose.
+    A delta policy's small errors integrate (as the noisy replay's do: 3 mm per step leaves
+    write-a's pen off the board, README); an absolute one is pulled back to the data's poses."""
+    import h5py
+    import zarr
+
+    keys, ends, data, act = _zarr_episodes(zarr_path, prefixes)
+    if target == "absolute":
+        ee = np.asarray(zarr.open(zarr_path, mode="r")["data/lowdim_ee_states"][:], dtype=np.float32)
+        st = np.concatenate([[0], ends[:-1]])
+        act = np.concatenate([np.concatenate([ee[a + 1:b], ee[b - 1:b]]) for a, b in zip(st, ends)])
+    elif target != "delta":
+        raise ValueError(f"target: expected 'absolute' or 'delta', got {target!r}")
+    if phase:  # the control step since the episode's start (the policy counts its own steps)
+        st = np.concatenate([[0], ends[:-1]])
+        data["step"] = np.concatenate([np.arange(b - a, dtype=np.float32) for a, b in zip(st, ends)])[:, None]
+        keys = keys + ["step"]
     lo, hi = act.min(0), act.max(0)
     span = np.where(hi - lo > 1e-9, hi - lo, 1.0)  # a constant dimension (a never-used gripper)
     mid = np.where(hi - lo > 1e-9, (hi + lo) / 2, lo)
     scaled = (act - mid) / (span / 2)
+    # Observations are stored z-scored, with the spread floored at STD_FLOOR: an entry that the
+    # data holds (nearly) constant, like the board's height and tilt, must not become a huge input
+    # when the environment moves it a little (the physics twin's board sinks 0.5 mm and tilts
+    # under the pen, which the datasets' kinematic board never does). Done here, not by
+    # robomimic's hdf5_normalize_obs: 0.3.0's breaks on sequences ("shape mismatch").
+    norm = {}
+    for k in keys:
+        m, sd = data[k].mean(0), data[k].std(0)
+        norm[k] = {"mean": m.tolist(), "std": np.maximum(sd, STD_FLOOR if k != "step" else 1.0).tolist()}
+        data[k] = ((data[k] - m) / np.asarray(norm[k]["std"], np.float32)).astype(np.float32)
     tmp = out + ".tmp"
     with h5py.File(tmp, "w") as f:
         g = f.create_group("data")
@@ -71,10 +129,12 @@ def convert(zarr_path: str, out: str) -> dict:
             d = g.create_group(f"demo_{i}")
             n = int(b - a)
             for k in keys:
-                x = data[k][a:b]
-                d.create_dataset(f"obs/{k}", data=x)
-                d.create_dataset(f"next_obs/{k}", data=np.concatenate([x[1:], x[-1:]]))
-            d.create_dataset("actions", data=scaled[a:b].astype(np.float32))
+                for j in range(n_obs if k != "step" else 1):
+                    x = _shift(data[k][a:b], j)
+                    name = k if j == 0 else f"{k}_prev{j}"
+                    d.create_dataset(f"obs/{name}", data=x)
+                    d.create_dataset(f"next_obs/{name}", data=np.concatenate([x[1:], x[-1:]]))
+            d.create_dataset("actions", data=_chunks(scaled[a:b], chunk).astype(np.float32))
             r = np.zeros(n, np.float32)
             r[-1] = 1
             d.create_dataset("rewards", data=r)
@@ -83,14 +143,17 @@ def convert(zarr_path: str, out: str) -> dict:
             total += n
         g.attrs["total"] = total
         g.attrs["env_args"] = json.dumps(ENV_META)
-        scale = {"mid": mid.tolist(), "half_span": (span / 2).tolist(), "obs_keys": keys}
+        model_keys = [k if j == 0 else f"{k}_prev{j}" for k in keys for j in range(n_obs if k != "step" else 1)]
+        scale = {"mid": mid.tolist(), "half_span": (span / 2).tolist(), "obs_keys": model_keys, "base_keys": keys,
+                 "obs_norm": norm, "n_obs": n_obs, "chunk": chunk, "target": target, "phase": phase}
         g.attrs["fte_action_scale"] = json.dumps(scale)
         g.attrs["fte_source"] = os.path.abspath(zarr_path)
     os.replace(tmp, out)
     return scale
 
 
-def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: float):
+def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: float, arch: str = "mlp",
+            horizon: int = 10):
     from robomimic.config import config_factory
 
     c = config_factory("bc")
@@ -100,7 +163,7 @@ def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: flo
         c.train.batch_size = batch
         c.train.num_data_workers = 0
         c.train.hdf5_cache_mode = "all"
-        c.train.hdf5_normalize_obs = True
+        c.train.hdf5_normalize_obs = False  # done by convert()
         c.train.frame_stack = 1
         c.train.seq_length = 1
         c.train.cuda = False
@@ -109,13 +172,21 @@ def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: flo
         c.experiment.logging.log_tb = False
         c.observation.modalities.obs.low_dim = list(keys)
         c.observation.modalities.obs.rgb = []
-        c.algo.actor_layer_dims = tuple(hidden)
+        if arch == "rnn":  # robomimic's BC-RNN (its low-dim configs: LSTM 2 x hidden, no MLP after it)
+            c.train.seq_length = horizon
+            c.algo.rnn.enabled = True
+            c.algo.rnn.horizon = horizon
+            c.algo.rnn.hidden_dim = int(hidden[0])
+            c.algo.rnn.num_layers = len(hidden)
+            c.algo.actor_layer_dims = ()
+        else:
+            c.algo.actor_layer_dims = tuple(hidden)
         c.algo.optim_params.policy.learning_rate.initial = lr
     return c
 
 
 def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidden=(256, 256),
-          lr: float = 1e-4, steps_per_epoch: int = 500) -> dict:
+          lr: float = 1e-4, steps_per_epoch: int = 500, arch: str = "mlp", horizon: int = 10) -> dict:
     """robomimic BC on ``hdf5``; writes ``out_dir/model.pth`` and ``out_dir/train.json``."""
     import h5py
     import torch
@@ -130,7 +201,7 @@ def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidd
     with h5py.File(hdf5, "r") as f:
         scale = json.loads(f["data"].attrs["fte_action_scale"])
     keys = scale["obs_keys"]
-    cfg = _config(hdf5, keys, seed, batch, hidden, lr)
+    cfg = _config(hdf5, keys, seed, batch, hidden, lr, arch, horizon)
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
@@ -140,7 +211,6 @@ def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidd
     model = algo_factory(algo_name="bc", config=cfg, obs_key_shapes=shape_meta["all_shapes"],
                          ac_dim=shape_meta["ac_dim"], device=device)
     trainset, _ = TrainUtils.load_data_for_training(cfg, obs_keys=keys)
-    stats = trainset.get_obs_normalization_stats()
     g = torch.Generator()
     g.manual_seed(seed)
     loader = DataLoader(trainset, batch_size=batch, shuffle=True, num_workers=0, drop_last=True, generator=g)
@@ -157,9 +227,9 @@ def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidd
         epoch += 1
     wall = time.time() - t0
     TrainUtils.save_model(model=model, config=cfg, env_meta=ENV_META, shape_meta=shape_meta,
-                          ckpt_path=os.path.join(out_dir, "model.pth"), obs_normalization_stats=stats)
+                          ckpt_path=os.path.join(out_dir, "model.pth"))
     info = {"hdf5": os.path.abspath(hdf5), "seed": seed, "steps": steps, "batch_size": batch,
-            "actor_layer_dims": list(hidden), "lr": lr, "obs_keys": keys, "action_scale": scale,
+            "arch": arch, "horizon": horizon if arch == "rnn" else None, "hidden": list(hidden), "lr": lr, "obs_keys": keys, "action_scale": scale,
             "train_s": wall, "loss": log, "n_samples": len(trainset), "robomimic": _robomimic_version(),
             "torch": torch.__version__}
     with open(os.path.join(out_dir, "train.json"), "w") as f:
@@ -173,6 +243,31 @@ def _robomimic_version() -> str:
     return getattr(robomimic, "__version__", "?")
 
 
+def _rot6d_to_matrix(x: np.ndarray, layout: str) -> np.ndarray:
+    """(N, 6) -> (N, 3, 3) by Gram-Schmidt; ``columns``: the first two columns of R, ``rows``: rows."""
+    a, b = x[:, :3], x[:, 3:6]
+    e1 = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b - (e1 * b).sum(1, keepdims=True) * e1
+    e2 = b / np.linalg.norm(b, axis=1, keepdims=True)
+    m = np.stack([e1, e2, np.cross(e1, e2)], axis=2)  # columns e1, e2, e3
+    return m if layout == "columns" else np.transpose(m, (0, 2, 1))
+
+
+def _matrix_to_rot6d(m: np.ndarray, layout: str) -> np.ndarray:
+    if layout == "columns":
+        return np.concatenate([m[:, :, 0], m[:, :, 1]], axis=1)
+    return np.concatenate([m[:, 0, :], m[:, 1, :]], axis=1)
+
+
+def _deltas(state: np.ndarray, targets: np.ndarray, layout: str) -> np.ndarray:
+    """Absolute end-effector targets (k, 10) -> the delta layout's actions from ``state`` (10,):
+    ``[p_{j+1} - p_j, rot6d(R_j^T R_{j+1}), g_{j+1}]`` with the observed pose as step 0."""
+    p = np.concatenate([state[None, :3], targets[:, :3]])
+    r = _rot6d_to_matrix(np.concatenate([state[None, 3:9], targets[:, 3:9]]), layout)
+    rel = np.einsum("nji,njk->nik", r[:-1], r[1:])  # R_j^T R_{j+1}
+    return np.concatenate([p[1:] - p[:-1], _matrix_to_rot6d(rel, layout), targets[:, 9:10]], axis=1)
+
+
 class RobomimicPolicy:
     """A checkpoint written by :func:`train` as an ``fte policy-eval`` policy.
 
@@ -184,11 +279,8 @@ class RobomimicPolicy:
 
     ``__call__(obs)`` takes the protocol's observation history (each key ``(n_obs_steps, D)``),
     feeds robomimic the last frame and returns one action ``(10,)`` in the dataset's layout
-    (the inverse of the conversion's scaling).
+    (the conversion's observation normalisation, and the inverse of its action scaling).
     """
-
-    n_obs_steps = 1
-    n_action_steps = 1
 
     def __init__(self, env=None, ckpt: str = ""):
         import torch
@@ -200,18 +292,41 @@ class RobomimicPolicy:
         path = os.path.join(ckpt, "model.pth") if os.path.isdir(ckpt) else ckpt
         with open(os.path.join(d, "train.json")) as f:
             info = json.load(f)
-        self.keys = info["obs_keys"]
+        sc = info["action_scale"]
+        self.keys = [k for k in sc["base_keys"] if k != "step"]
+        self.phase = bool(sc.get("phase", False))
+        self._step = 0
+        self.n_obs_steps, self.chunk = int(sc["n_obs"]), int(sc["chunk"])
+        self.n_action_steps = self.chunk
+        self.target = sc.get("target", "delta")
+        info_env = env if isinstance(env, dict) else {}
+        self.rot6d = info_env.get("rot6d", "columns")
+        if self.target == "absolute" and info_env.get("action", "delta") != "delta":
+            self.target = "absolute-passthrough"  # the environment takes absolute actions itself
         self.mid = np.asarray(info["action_scale"]["mid"], np.float32)
         self.half = np.asarray(info["action_scale"]["half_span"], np.float32)
+        norm = info["action_scale"]["obs_norm"]
+        self.norm = {k: (np.asarray(v["mean"], np.float32), np.asarray(v["std"], np.float32)) for k, v in norm.items()}
         self.policy, _ = FileUtils.policy_from_checkpoint(ckpt_path=path, device=torch.device("cpu"))
 
     def reset(self) -> None:
         self.policy.start_episode()
+        self._step = 0
 
     def __call__(self, obs: dict) -> np.ndarray:
-        ob = {k: np.asarray(obs[k], np.float32)[-1] for k in self.keys}
-        a = np.asarray(self.policy(ob), np.float32)
-        return (a * self.half + self.mid).astype(np.float32)
+        ob = {}
+        for k in self.keys:
+            h = (np.asarray(obs[k], np.float32) - self.norm[k][0]) / self.norm[k][1]  # (n_obs_steps, D), oldest first
+            for j in range(self.n_obs_steps):
+                ob[k if j == 0 else f"{k}_prev{j}"] = h[max(len(h) - 1 - j, 0)]
+        if self.phase:
+            m, sd = self.norm["step"]
+            ob["step"] = (np.array([self._step], np.float32) - m) / sd
+            self._step += self.chunk  # the protocol executes the whole chunk (n_action_steps = chunk)
+        a = (np.asarray(self.policy(ob), np.float32).reshape(self.chunk, -1) * self.half + self.mid)
+        if self.target == "absolute":
+            a = _deltas(np.asarray(obs["lowdim_ee_states"], np.float64)[-1], a.astype(np.float64), self.rot6d)
+        return a.astype(np.float32)
 
 
 def main(argv=None) -> int:
@@ -220,6 +335,12 @@ def main(argv=None) -> int:
     c = sub.add_parser("convert")
     c.add_argument("zarr")
     c.add_argument("out")
+    c.add_argument("--n-obs", type=int, default=2, help="observation frames per decision")
+    c.add_argument("--chunk", type=int, default=8, help="actions per prediction")
+    c.add_argument("--keys", nargs="+", default=["lowdim_"], help="observation keys (prefixes) the policy sees")
+    c.add_argument("--target", choices=("absolute", "delta"), default="absolute",
+                   help="what the policy predicts (see convert())")
+    c.add_argument("--no-phase", action="store_true", help="no control-step input")
     t = sub.add_parser("train")
     t.add_argument("hdf5")
     t.add_argument("out_dir")
@@ -228,11 +349,14 @@ def main(argv=None) -> int:
     t.add_argument("--batch-size", type=int, default=100)
     t.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--arch", choices=("mlp", "rnn"), default="mlp", help="BC-MLP or BC-RNN (LSTM)")
+    t.add_argument("--horizon", type=int, default=10, help="BC-RNN: sequence length and hidden-state reset period")
     a = p.parse_args(argv)
     if a.cmd == "convert":
-        convert(a.zarr, a.out)
+        convert(a.zarr, a.out, a.n_obs, a.chunk, tuple(a.keys), a.target, not a.no_phase)
     else:
-        info = train(a.hdf5, a.out_dir, a.seed, a.steps, a.batch_size, tuple(a.hidden), a.lr)
+        info = train(a.hdf5, a.out_dir, a.seed, a.steps, a.batch_size, tuple(a.hidden), a.lr, arch=a.arch,
+                     horizon=a.horizon)
         print(json.dumps({k: info[k] for k in ("seed", "steps", "train_s", "n_samples")}))
     return 0
 
