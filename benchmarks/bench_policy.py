@@ -398,7 +398,49 @@ def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str
             cells.append(dcell)
             md.append("| " + " | ".join(cells) + " |")
         out["tasks"][t] = tj
+        md += diagnostics_md(work, t, by_m, tj, methods)
     return "\n".join(md) + "\n", out
+
+
+#: Board-yaw bins (deg, absolute) for write-a's per-instance breakdown.
+YAW_BINS = ((0, 10), (10, 15), (15, 90))
+
+
+def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list:
+    """Per task: what each method's data looks like, and (where the task has a board) the
+    policies' writing error by the board's yaw on the held-out instances."""
+    md = ["", f"Data of each method ({task}; `fte synth` metrics on the {{n}} demos, and the motion at 10 Hz):", "",
+          "| method | data task success | data valid | data writing error | data EE / arm collided | peak vertical accel. (median, m/s²) | mean step (mm) |",
+          "|---|---|---|---|---|---|---|"]
+    n = None
+    for m in methods:
+        if m not in tj:
+            continue
+        d = tj[m]["data"]
+        n = d.get("num_demos", n)
+        f = lambda k, fmt: fmt.format(d[k]) if d.get(k) is not None else "—"  # noqa: E731
+        md.append(f"| {m} | {f('task_success', '{:.0%}')} | {f('valid', '{:.0%}')} | {f('writing_error', '{:.3f}')} | "
+                  f"{f('collided', '{:.0%}')} / {f('arm_collided', '{:.0%}')} | "
+                  f"{f('peak_vertical_accel_m_s2_median', '{:.2f}')} | "
+                  f"{d['action_step_m_mean'] * 1000:.1f} |" if d.get("action_step_m_mean") is not None else f"| {m} | — |")
+    md[1] = md[1].replace("{n}", str(n))
+    ip = work / task / "instances.json"
+    if ip.is_file() and any("writing_error" in e for rows in by_m.values() for r in rows for e in r["episodes"]):
+        inst = json.loads(ip.read_text())
+        yaw = {int(k): abs(v["board"][3]) for k, v in inst.items() if "board" in v}
+        md += ["", f"Policies' writing error by the held-out board's |yaw| ({task}; mean over seeds and instances):", "",
+               "| method | " + " | ".join(f"{a}–{b}° (n={sum(a <= y < b for y in yaw.values())})" for a, b in YAW_BINS) + " |",
+               "|---|" + "---|" * len(YAW_BINS)]
+        for m in methods:
+            if m not in by_m:
+                continue
+            cells = []
+            for a_, b_ in YAW_BINS:
+                v = [e["writing_error"] for r in by_m[m] for e in r["episodes"]
+                     if "writing_error" in e and a_ <= yaw.get(e["instance_index"], -1) < b_]
+                cells.append(f"{np.mean(v):.3f}" if v else "—")
+            md.append(f"| {m} | " + " | ".join(cells) + " |")
+    return md
 
 
 def copy_row(a, task: str, src: str, dst: str, seed: int) -> None:
@@ -477,16 +519,55 @@ def main(argv=None) -> int:
     return 0
 
 
+def plot_table(js: dict, path: Path) -> None:
+    """One panel per task and metric: each method's mean with its interval and its seeds' values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = []
+    for t, tj in js["tasks"].items():
+        panels.append((t, "success", "success rate"))
+        if any("writing_error" in v for v in tj.values()):
+            panels.append((t, "writing_error", "writing error"))
+    if not panels:
+        return
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.2), squeeze=False)
+    for ax, (t, key, label) in zip(axes[0], panels):
+        ms = [m for m in METHODS if m in js["tasks"][t]]
+        for i, m in enumerate(ms):
+            s = js["tasks"][t][m]
+            if key == "success":
+                sp = s["success_pooled"]
+                mean, (lo, hi) = sp["rate"], sp["wilson95"]
+                seeds = [x["rate"] for x in s["success_per_seed"]]
+            else:
+                mean, (lo, hi), seeds = s[key]["mean"], s[key]["ci95"], s[key]["per_seed"]
+            ax.bar(i, mean, color="tab:blue" if m.startswith("fte") else "tab:gray", alpha=0.7)
+            ax.errorbar(i, mean, yerr=[[mean - lo], [hi - mean]], color="k", capsize=4)
+            ax.plot([i] * len(seeds), seeds, "o", color="k", ms=3)
+        ax.set_xticks(range(len(ms)), ms, rotation=30)
+        ax.set_title(f"{t}: {label}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def write_table(a) -> None:
     md, js = build_table(a.work, TASKS, METHODS, a.reference)
     js["settings"] = {"num_demos": a.num_demos, "data_seed": a.data_seed, "steps": a.steps, "batch_size": a.batch_size,
                       "hidden": a.hidden, "lr": a.lr, "episodes": a.episodes, "python": str(a.python),
                       "policy": "robomimic BC-MLP, n_obs_steps 2, n_action_steps 8 (absolute targets -> delta actions), control-step input"}
     a.table.parent.mkdir(parents=True, exist_ok=True)
-    head = (f"Policy-level comparison (benchmarks/bench_policy.py): robomimic BC-MLP {a.hidden}, {a.steps} steps, "
-            f"{a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per policy.\n")
+    steps = {t: sorted({s["train"]["steps"] for s in tj.values()}) for t, tj in js["tasks"].items()}
+    head = (f"Policy-level comparison (benchmarks/bench_policy.py): robomimic BC-MLP {a.hidden} (2 frames in, 8 targets "
+            f"out), {a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per "
+            "policy; gradient steps: " + ", ".join(f"{t} {'/'.join(map(str, v))}" for t, v in steps.items()) + ".\n")
+    js["settings"]["steps_per_task"] = steps
     a.table.write_text(head + md)
     a.table.with_suffix(".json").write_text(json.dumps(js, indent=1))
+    plot_table(js, a.table.with_suffix(".png"))
 
 
 if __name__ == "__main__":
