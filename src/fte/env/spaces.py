@@ -138,28 +138,13 @@ def observation(layout: ObsLayout, pos: np.ndarray, quat_xyzw: np.ndarray, gripp
 
 def target_from_action(layout: ObsLayout, action, pos: np.ndarray, quat_xyzw: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, float]:
-    """The internal target an action asks for (the inverse of the writers' action encoding).
-
-    Parameters
-    ----------
-    layout : ObsLayout
-    action : (10,) float
-        ``delta``: ``[p_{t+1} - p_t, rot6d(R_t^T R_{t+1}), gripper_{t+1}]``, applied to the current
-        pose ``pos`` / ``quat_xyzw`` (the observed one); ``absolute``: ``[p_{t+1}, rot6d(R_{t+1}),
-        gripper_{t+1}]``. The 6D part is decoded by Gram-Schmidt (any two independent 3-vectors
-        give a rotation).
-    pos : (3,) m, quat_xyzw : (4,)
-        The current tool pose (fte's, task frame); a ``delta`` action is applied to its stored
-        form (what the observation says), the target converted back to fte's frames.
+    """The internal target an action asks for: :func:`fte.robot.control.action_target` with the
+    layout's action kind, rot6d layout and conventions (a ``delta`` action is applied to the
+    observed pose ``pos`` (3,) m / ``quat_xyzw`` (4,), task frame).
 
     Returns
     -------
     pos (3,) m task frame, quat_xyzw (4,) fte tool, gripper (0 open .. 1 closed, clipped)
-
-    Raises
-    ------
-    FteError
-        An action of the wrong shape, non-finite, or whose 6D part is degenerate.
     """
     from ..robot.control import action_target
 
