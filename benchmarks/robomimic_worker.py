@@ -276,13 +276,17 @@ class RobomimicPolicy:
     env : ignored (the ``cls(env, **kwargs)`` protocol; the bridge may pass None)
     ckpt : str
         The training folder (``model.pth`` + ``train.json``) or ``model.pth``.
+    n_action_steps : int, optional
+        How many of each predicted chunk's actions the environment executes before it asks
+        again (default: the whole chunk, as trained). Fewer re-plans more often from the
+        observed state: the chunk's later targets are the least accurate.
 
     ``__call__(obs)`` takes the protocol's observation history (each key ``(n_obs_steps, D)``),
     feeds robomimic the last frame and returns one action ``(10,)`` in the dataset's layout
     (the conversion's observation normalisation, and the inverse of its action scaling).
     """
 
-    def __init__(self, env=None, ckpt: str = ""):
+    def __init__(self, env=None, ckpt: str = "", n_action_steps: int | str | None = None):
         import torch
 
         import robomimic.utils.file_utils as FileUtils
@@ -297,7 +301,9 @@ class RobomimicPolicy:
         self.phase = bool(sc.get("phase", False))
         self._step = 0
         self.n_obs_steps, self.chunk = int(sc["n_obs"]), int(sc["chunk"])
-        self.n_action_steps = self.chunk
+        self.n_action_steps = int(n_action_steps) if n_action_steps not in (None, "") else self.chunk
+        if not 1 <= self.n_action_steps <= self.chunk:
+            raise ValueError(f"n_action_steps: expected 1 .. {self.chunk} (the trained chunk), got {n_action_steps!r}")
         self.target = sc.get("target", "delta")
         info_env = env if isinstance(env, dict) else {}
         self.rot6d = info_env.get("rot6d", "columns")
@@ -322,7 +328,7 @@ class RobomimicPolicy:
         if self.phase:
             m, sd = self.norm["step"]
             ob["step"] = (np.array([self._step], np.float32) - m) / sd
-            self._step += self.chunk  # the protocol executes the whole chunk (n_action_steps = chunk)
+            self._step += self.n_action_steps  # the protocol executes the chunk's first n_action_steps
         a = (np.asarray(self.policy(ob), np.float32).reshape(self.chunk, -1) * self.half + self.mid)
         if self.target == "absolute":
             a = _deltas(np.asarray(obs["lowdim_ee_states"], np.float64)[-1], a.astype(np.float64), self.rot6d)
