@@ -33,8 +33,9 @@ Statistics (:func:`summarize`), per task and method over the seeds' episodes:
   field): the mean over seeds and instances, with a 95 % percentile bootstrap interval over the
   instances (the per-instance mean over seeds resampled; the training seeds' spread is reported
   beside it as the per-seed range);
-- **paired comparison** against ``fte`` (``--reference``): the per-instance difference of the
-  seed-averaged metric (the same instance in both), its mean and paired-bootstrap 95 % interval,
+- **comparison** against ``fte`` (``--reference``), :func:`paired`: the per-instance difference
+  of the seed-averaged metric (the same instance in both), its mean and paired-bootstrap 95 %
+  interval, and the Welch interval over the training seeds (the one that counts training noise),
   for success and writing error.
 
 Run (the full table, in the background, resumable)::
@@ -253,14 +254,38 @@ def summarize(rows: list) -> dict:
 
 
 def paired(rows: list, ref_rows: list, key: str) -> dict | None:
-    """Per-instance difference (method - reference) of the seed-averaged ``key``: mean, paired
-    bootstrap 95 % interval, instances."""
+    """Method - reference difference of ``key``, two ways.
+
+    ``mean_diff`` / ``ci95``: per instance, the seed-averaged metric's difference (the same
+    instance in both), its mean and paired-bootstrap 95 % interval over the instances. This
+    interval holds the policies fixed: it says nothing of how much another training run would
+    move them. ``seed_ci95``: the difference of the per-seed means with Welch's 95 %
+    t-interval over the training seeds (each seed's policy one sample; needs two seeds in
+    each), the interval that counts training noise. write-a's fte and fte-oa data differ by
+    1.5e-11 and their policies' writing errors by 0.03: only the seed-level interval covers 0.
+    """
     a, b = _per_instance(rows, key), _per_instance(ref_rows, key)
     if a is None or b is None or a.shape[1] != b.shape[1]:
         return None
     d = a.mean(axis=0) - b.mean(axis=0)
     lo, hi = bootstrap_mean_ci(d, seed=1)
-    return {"mean_diff": float(d.mean()), "ci95": [lo, hi], "instances": int(len(d))}
+    out = {"mean_diff": float(d.mean()), "ci95": [lo, hi], "instances": int(len(d))}
+    out["seed_ci95"] = list(welch_ci(a.mean(axis=1), b.mean(axis=1)))
+    return out
+
+
+def welch_ci(x: np.ndarray, y: np.ndarray, level: float = 0.95) -> tuple:
+    """Welch's t-interval of ``mean(x) - mean(y)`` (scipy's ``ttest_ind(equal_var=False)``);
+    (nan, nan) with fewer than two samples in either, the point itself when both spreads are 0."""
+    from scipy import stats
+
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if len(x) < 2 or len(y) < 2:
+        return float("nan"), float("nan")
+    if x.var() + y.var() == 0:
+        return float(x.mean() - y.mean()), float(x.mean() - y.mean())
+    ci = stats.ttest_ind(x, y, equal_var=False).confidence_interval(confidence_level=level)
+    return float(ci.low), float(ci.high)
 
 
 # -- data diagnostics (part 4: what in a method's data helps or hurts) ---------------------------------
@@ -345,7 +370,8 @@ def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str
             head += ["writing error (bootstrap 95 %)", "per seed"]
         head += ["EE / arm collision rate (bootstrap 95 %)"]
         if reference in by_m:
-            head += [f"paired vs {reference}: success diff" + (", writing error diff" if has_we else "")]
+            head += [f"vs {reference}: success diff" + (", writing error diff" if has_we else "") +
+                     " (paired over instances, 95 %) [over training seeds, Welch 95 %]"]
         head += ["data: task success / valid" + (" / writing error" if has_we else "")]
         md.append("| " + " | ".join(head) + " |")
         md.append("|" + "---|" * len(head))
@@ -389,7 +415,10 @@ def build_table(work: Path, tasks, methods, reference: str = "fte") -> tuple[str
                     for key, fmt in (("success", lambda v: f"{100 * v:+.1f} pt"), ("writing_error", lambda v: f"{v:+.3f}")):
                         p = pr.get(key)
                         if p and (key != "writing_error" or has_we):
-                            parts.append(f"{fmt(p['mean_diff'])} ({fmt(p['ci95'][0])} … {fmt(p['ci95'][1])})")
+                            cell = f"{fmt(p['mean_diff'])} ({fmt(p['ci95'][0])} … {fmt(p['ci95'][1])})"
+                            if np.isfinite(p["seed_ci95"][0]):
+                                cell += f" [seeds: {fmt(p['seed_ci95'][0])} … {fmt(p['seed_ci95'][1])}]"
+                            parts.append(cell)
                     cells.append("; ".join(parts) or "—")
             ds = s["data"]
             dcell = " / ".join(_pct(ds[k]) + " %" if ds.get(k) is not None else "—" for k in ("task_success", "valid"))
