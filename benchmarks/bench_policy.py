@@ -6,7 +6,11 @@ For each task (``--tasks``) and method (``--methods``):
 1. **data**: ``fte synth --example TASK --method METHOD --num-demos N --seed 0 --no-render
    --format dp-zarr --keep-failed`` (low-dimensional; every method draws the same N instances
    of the same seed: ``--keep-failed`` keeps a demo that fails its task, flagged, instead of
-   redrawing it, so no method gets other instances than another; the policy trains on all N);
+   redrawing it; the policy trains on all of them. A draw the *robot* cannot run (IK, joint
+   speed, arm collisions) is still redrawn, up to ``robot.max_redraws`` times, then dropped:
+   those instances differ between methods, and a method may hold fewer than N demos, as
+   push-pick-place's planner does, 231: the data table says how many and ``metrics.json``'s
+   ``robot.redraws`` how many were redrawn);
 2. **policy**: robomimic's BC-MLP (``benchmarks/robomimic_worker.py``, run by ``--python``, a
    venv with ``benchmarks/requirements-policy.txt``) on the data's ``dataset.zarr`` (the
    control-rate dataset the environment's observations are rows of): 2 observation frames in,
@@ -101,8 +105,11 @@ def prepare_data(a, task: str, method: str) -> Path:
         s = _run(synth_cmd(task, method, a.num_demos, a.data_seed, data), d / "log.txt")
         (d / "synth_s.txt").write_text(f"{s:.1f}\n")
     n = json.loads((data / "metrics.json").read_text()).get("num_demos")
-    if n != a.num_demos:
+    if not n or n > a.num_demos:
         raise SystemExit(f"{data} holds {n} demos, not --num-demos {a.num_demos}: use another --work")
+    if n < a.num_demos:  # a draw the robot cannot run is redrawn up to robot.max_redraws times, then dropped
+        _log(f"{task} {method}: {n} of {a.num_demos} demos (the rest infeasible for the robot after its redraws; "
+             "the data table says how many)")
     if not h5.is_file():
         _run([a.python, WORKER, "convert", data / "dataset.zarr", h5], d / "log.txt")
     return h5
@@ -305,6 +312,9 @@ def data_stats(task_dir: Path, method: str) -> dict:
                 out[k] = s[k].get("mean")
         out["synthesis_time_per_demo_s"] = m.get("synthesis_time_per_demo_s")
         out["num_demos"] = m.get("num_demos")
+        rob = m.get("robot") or {}
+        out["robot_redrawn"] = (rob.get("redraws") or {}).get("demos_redrawn")
+        out["robot_dropped"] = (rob.get("dropped") or {}).get("count")
     zp = d / "dataset.zarr"
     if (zp / "meta").is_dir():
         try:
@@ -439,8 +449,8 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
     """Per task: what each method's data looks like, and (where the task has a board) the
     policies' writing error by the board's yaw on the held-out instances."""
     md = ["", f"Data of each method ({task}; `fte synth` metrics on the {{n}} demos, and the motion at 10 Hz):", "",
-          "| method | data task success | data valid | data writing error | data EE / arm collided | peak vertical accel. (median, m/s²) | mean step (mm) |",
-          "|---|---|---|---|---|---|---|"]
+          "| method | demos (redrawn / dropped for the robot) | data task success | data valid | data writing error | data EE / arm collided | peak vertical accel. (median, m/s²) | mean step (mm) |",
+          "|---|---|---|---|---|---|---|---|"]
     n = None
     for m in methods:
         if m not in tj:
@@ -448,7 +458,8 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
         d = tj[m]["data"]
         n = d.get("num_demos", n)
         f = lambda k, fmt: fmt.format(d[k]) if d.get(k) is not None else "—"  # noqa: E731
-        md.append(f"| {m} | {f('task_success', '{:.0%}')} | {f('valid', '{:.0%}')} | {f('writing_error', '{:.3f}')} | "
+        md.append(f"| {m} | {f('num_demos', '{}')} ({f('robot_redrawn', '{}')} / {f('robot_dropped', '{}')}) | "
+                  f"{f('task_success', '{:.0%}')} | {f('valid', '{:.0%}')} | {f('writing_error', '{:.3f}')} | "
                   f"{f('collided', '{:.0%}')} / {f('arm_collided', '{:.0%}')} | "
                   f"{f('peak_vertical_accel_m_s2_median', '{:.2f}')} | "
                   f"{d['action_step_m_mean'] * 1000:.1f} |" if d.get("action_step_m_mean") is not None else f"| {m} | — |")
@@ -577,7 +588,10 @@ def plot_table(js: dict, path: Path) -> None:
             ax.errorbar(i, mean, yerr=[[mean - lo], [hi - mean]], color="k", capsize=4)
             ax.plot([i] * len(seeds), seeds, "o", color="k", ms=3)
         ax.set_xticks(range(len(ms)), ms, rotation=30)
-        ax.set_title(f"{t}: {label}", fontsize=9)
+        if key == "success":
+            ax.set_ylim(0, 1)  # all-zero rows must not stretch the axis
+        ax.set_title(f"{t}: {label}" + (" (higher is better)" if key == "success" else " (lower is better)"),
+                     fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -37,6 +37,8 @@ The policy (the same for every method's data; settings in :func:`convert`, :func
   with delta targets, with one frame, or without the floor, the BC-MLP trained here left
   write-a's board within 30-40 steps (writing error 0.93-0.98 on 10 held-out boards, against
   0.60 with all three; see the README's Policy-level comparison).
+  ``n_action_steps`` (a policy argument) re-plans more often; 2 instead of 8 made write-a
+  worse (writing error 0.81 against 0.58, 50 boards).
 """
 
 from __future__ import annotations
