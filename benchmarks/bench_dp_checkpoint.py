@@ -127,19 +127,24 @@ def main(argv=None) -> int:
     s["obs_check"] = json.loads(lines[-1]) if lines else {"ok": False, "error": p.stderr[-2000:]}
 
     print("4. fte policy-eval with the checkpoint in their venv")
+    policy_eval_step(s, ckpt, ["--policy-arg", f"dp_code={fork}"], a, out, env)
+    return report(s)
+
+
+def policy_eval_step(s: dict, policy, extra: list, a, out: Path, env: dict) -> None:
+    """``fte policy-eval push-pick-place --policy POLICY --render`` in ``a.python``'s worker; its
+    exit code, wall time and results.json (or its error) into ``s``, which goes to summary.json."""
     ev = out / "eval"
     t0 = time.perf_counter()
-    p = sh(fte_cmd(["policy-eval", "push-pick-place", "--policy", ckpt, "--policy-python", a.python,
-                    "--policy-arg", f"dp_code={fork}", "--policy-arg", f"threads={a.threads}",
-                    "--render", "--no-videos", "--episodes", a.episodes, "--max-steps", a.max_steps,
-                    "--out", ev, "--overwrite"]), out / "policy_eval.log", env=env)
+    p = sh(fte_cmd(["policy-eval", "push-pick-place", "--policy", policy, "--policy-python", a.python, *extra,
+                    "--policy-arg", f"threads={a.threads}", "--render", "--no-videos", "--episodes", a.episodes,
+                    "--max-steps", a.max_steps, "--out", ev, "--overwrite"]), out / "policy_eval.log", env=env)
     s["eval_rc"], s["eval_wall_s"] = p.returncode, round(time.perf_counter() - t0, 1)
     if p.returncode:
         s["eval_error"] = (p.stdout + p.stderr)[-3000:]
     else:
         s["eval"] = json.loads((ev / "results.json").read_text())
     (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))
-    return report(s)
 
 
 def report(s: dict) -> int:

@@ -40,20 +40,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+from bench_dp_checkpoint import fte_cmd, policy_eval_step, sh  # noqa: E402  (run by path: benchmarks/ on sys.path)
+
 HERE = Path(__file__).resolve().parent
 ADAPTERS = HERE.parent / "src" / "fte" / "env" / "workers"
-
-
-def sh(cmd: list, log: Path, env: dict | None = None) -> subprocess.CompletedProcess:
-    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
-    p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env)
-    log.write_text(p.stdout + "\n--- stderr ---\n" + p.stderr)
-    return p
 
 
 def write_frames(zarr_path: Path, dst: Path, rows=(0, 57, -1)) -> None:
@@ -68,10 +62,6 @@ def write_frames(zarr_path: Path, dst: Path, rows=(0, 57, -1)) -> None:
     arrays = {k: data[k][...][idx] if not k.startswith("rgb_") else np.stack([data[k][i] for i in idx])
               for k in data.array_keys()}
     np.savez(dst, index=np.array(idx), channel_order=np.array(data[cam].attrs.get("channel_order", "rgb")), **arrays)
-
-
-def fte_cmd(args: list) -> list:
-    return [sys.executable, "-c", "import sys; from fte.cli import main; sys.exit(main(sys.argv[1:]))", *args]
 
 
 def train_args(root: Path, out: Path, steps: int) -> list[str]:
@@ -138,17 +128,7 @@ def main(argv=None) -> int:
     s["obs_check"] = json.loads(lines[-1]) if lines else {"ok": False, "error": p.stderr[-2000:]}
 
     print("4. fte policy-eval with the folder in lerobot's venv")
-    ev = out / "eval"
-    t0 = time.perf_counter()
-    p = sh(fte_cmd(["policy-eval", "push-pick-place", "--policy", folder, "--policy-python", a.python,
-                    "--policy-arg", f"threads={a.threads}", "--render", "--no-videos", "--episodes", a.episodes,
-                    "--max-steps", a.max_steps, "--out", ev, "--overwrite"]), out / "policy_eval.log", env=env)
-    s["eval_rc"], s["eval_wall_s"] = p.returncode, round(time.perf_counter() - t0, 1)
-    if p.returncode:
-        s["eval_error"] = (p.stdout + p.stderr)[-3000:]
-    else:
-        s["eval"] = json.loads((ev / "results.json").read_text())
-    (out / "summary.json").write_text(json.dumps(s, indent=1, default=str))
+    policy_eval_step(s, folder, [], a, out, env)
     return report(s)
 
 

@@ -43,6 +43,15 @@ import numpy as np
 __all__ = ["load", "DPCheckpointPolicy", "policy_observation", "obs_sources", "MissingPackage"]
 
 
+
+def _torch_setup(torch, threads: int | None, seed: int | None):
+    """Apply the adapters' ``threads`` and ``seed`` policy arguments; returns ``torch``."""
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    if seed is not None:
+        torch.manual_seed(int(seed))
+    return torch
+
 class MissingPackage(RuntimeError):
     """A package the checkpoint needs is not importable here (the worker reports it in one line)."""
 
@@ -201,11 +210,7 @@ class DPCheckpointPolicy:
                  channel_order: str | None = None, obs_map: dict | None = None, dp_code=None,
                  threads: int | None = None, seed: int | None = None):
         torch, dill, hydra, OmegaConf = _imports(dp_code)
-        self._torch = torch
-        if threads is not None:
-            torch.set_num_threads(int(threads))
-        if seed is not None:
-            torch.manual_seed(int(seed))
+        self._torch = _torch_setup(torch, threads, seed)
         path = Path(path)
         # their eval.py: torch.load(open(ckpt, "rb"), pickle_module=dill); memory-mapped here, so
         # that the optimizer's half of the file (not loaded below) is never read

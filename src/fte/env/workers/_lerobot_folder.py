@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _dp_checkpoint import MissingPackage, _resize
+from _dp_checkpoint import MissingPackage, _resize, _torch_setup
 
 __all__ = ["load", "LeRobotFolderPolicy", "feature_sources", "features_observation", "MissingPackage"]
 
@@ -179,11 +179,7 @@ class LeRobotFolderPolicy:
                  task: str | None = None, threads: int | None = None, seed: int | None = None,
                  num_inference_steps: int | None = None):
         torch, PreTrainedConfig, get_policy_class, make_pre_post_processors = _imports()
-        self._torch = torch
-        if threads is not None:
-            torch.set_num_threads(int(threads))
-        if seed is not None:
-            torch.manual_seed(int(seed))
+        self._torch = _torch_setup(torch, threads, seed)
         path = Path(path)
         cfg = PreTrainedConfig.from_pretrained(str(path))
         cfg.device = device
