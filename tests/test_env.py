@@ -507,3 +507,17 @@ def test_lerobot_folder_observations_are_what_fte_exports_name():
     with pytest.raises(ValueError, match="gives 10 values .lowdim_ee_states., the policy expects .12."):
         lr.features_observation(obs, {"observation.state": {"type": "STATE", "shape": [12]}},
                                 {"observation.state": ["lowdim_ee_states"]}, to_rgb=True)
+
+
+def test_an_example_task_leaves_no_temporary_folder_behind():
+    """make_env("write-a") writes the example into a temporary folder; it goes with the process."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("from fte.env.instances import load_task; c = load_task('write-a'); "
+            "print(c.base_dir); assert (c.base_dir / 'task.yaml').is_file()")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    d = Path(r.stdout.strip().splitlines()[-1])
+    assert d.name.startswith("fte-env-write-a-") and not d.exists()

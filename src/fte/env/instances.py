@@ -43,7 +43,8 @@ def load_task(task) -> TaskConfig:
     """A :class:`TaskConfig` from a config, a task.yaml path or a built-in example's name.
 
     An example is written once per process into a temporary folder (its expert demo and
-    task.yaml) and read from there, as ``fte synth --example`` does.
+    task.yaml) and read from there, as ``fte synth --example`` does; the folder is removed when
+    the process exits.
     """
     if isinstance(task, TaskConfig):
         return task
@@ -52,11 +53,14 @@ def load_task(task) -> TaskConfig:
 
     if s in _REGISTRY and not Path(s).exists():
         if s not in _EXAMPLES:
+            import atexit
+            import shutil
             import tempfile
 
             from ..examples import write_example
 
             d = Path(tempfile.mkdtemp(prefix=f"fte-env-{s}-"))
+            atexit.register(shutil.rmtree, d, ignore_errors=True)  # read lazily until the process ends
             _EXAMPLES[s] = write_example(s, d, scene_assets=False)
         return load_config(_EXAMPLES[s])
     p = Path(s)
