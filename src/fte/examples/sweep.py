@@ -100,7 +100,9 @@ def config() -> dict:
             },
             "time_scale": {"sigma": 0.08, "bound": 0.15},
         },
-        "cameras": cameras((1.15, 0.05, 0.5), (0.55, 0.05, 0.03)),
+        # From the front right: from straight ahead (eye (1.15, 0.05, 0.5)) the plant hid the
+        # sponge at its start and end spot in every camera, so an image policy could not see it.
+        "cameras": cameras((1.1, -0.3, 0.55), (0.55, 0.02, 0.03)),
         "render": {"enabled": False},
         "output": {"channel_order": "bgr"},  # the Spot's image order when images are rendered
         "synth": {"num_demos": 256, "seed": 0},
