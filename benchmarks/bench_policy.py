@@ -88,10 +88,66 @@ def _run(cmd: list, log: Path) -> float:
     return time.perf_counter() - t0
 
 
-def synth_cmd(task: str, method: str, n: int, seed: int, out: Path) -> list:
-    return [sys.executable, "-m", "fte.cli", "synth", "--example", task, "--method", method, "--num-demos", n,
-            "--seed", seed, "--no-render", "--format", "dp-zarr", "--keep-failed", "--no-plots", "--no-report",
-            "--quiet", "--out", out]
+#: Low-dimensional keys the image policy sees beside its cameras (no object poses: those it must see).
+IMAGE_PROPRIO = ("lowdim_ee_states", "lowdim_joint_states")
+
+
+def image_task(a, task: str) -> Path:
+    """``--obs image``: the example ``task`` written under ``--work`` with a CPU-sized rig, the
+    example's cameras named by ``--cameras`` at ``--image-size`` (H W; the hand camera's
+    intrinsics scaled to it and rendered at that size, not at its sensor's), and only dp-zarr
+    output. Everything else (objects, perturbations, seed, robot) is the example's, so the data
+    and the held-out instances are the low-dimensional rows' instances."""
+    import yaml
+
+    from fte.examples import write_example
+
+    d = a.work / task / "task"
+    path = d / "task.yaml"
+    if path.is_file():
+        return path
+    src = write_example(task, d / "example", scene_assets=False)
+    raw = yaml.safe_load(src.read_text())
+    h, w = a.image_size
+    cams = []
+    for c in raw.get("cameras", []):
+        if c["name"] not in a.cameras:
+            continue
+        if (c.get("height", 240), c.get("width", 320)) == (h, w):  # the example's own rig (sensor, model)
+            cams.append(c)
+            continue
+        if c.get("intrinsics") is not None:
+            sw, sh = (c["sensor"]["width"], c["sensor"]["height"]) if c.get("sensor") else (c["width"], c["height"])
+            fx, fy, cx, cy = c["intrinsics"]
+            c["intrinsics"] = [fx * w / sw, fy * h / sh, cx * w / sw, cy * h / sh]
+        c.pop("sensor", None)
+        c["width"], c["height"] = w, h
+        cams.append(c)
+    missing = set(a.cameras) - {c["name"] for c in cams}
+    if missing:
+        raise SystemExit(f"--cameras: {task} has no camera {sorted(missing)} "
+                         f"(it has {[c['name'] for c in raw.get('cameras', [])]})")
+    raw["cameras"] = cams
+    raw["expert"] = str((src.parent / raw["expert"]).resolve())
+    raw.setdefault("output", {})["formats"] = ["dp-zarr"]
+    raw.setdefault("render", {})["enabled"] = True
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(f"# {task} with the image policy's rig (benchmarks/bench_policy.py --obs image)\n" +
+                   yaml.safe_dump(raw, sort_keys=False))
+    os.replace(tmp, path)
+    return path
+
+
+def task_arg(a, task: str) -> str:
+    """What ``fte synth`` / ``fte policy-eval`` / ``make_env`` are given for ``task``."""
+    return str(image_task(a, task)) if a.obs == "image" else task
+
+
+def synth_cmd(task: str, method: str, n: int, seed: int, out: Path, render: bool = False) -> list:
+    src = ["--example", task] if not task.endswith((".yaml", ".yml")) else [task]
+    return [sys.executable, "-m", "fte.cli", "synth", *src, "--method", method, "--num-demos", n,
+            "--seed", seed, "--render" if render else "--no-render", "--format", "dp-zarr", "--keep-failed",
+            "--no-plots", "--no-report", "--quiet", "--out", out]
 
 
 def prepare_data(a, task: str, method: str) -> Path:
@@ -102,7 +158,8 @@ def prepare_data(a, task: str, method: str) -> Path:
     h5 = d / "robomimic.hdf5"
     if not (data / "dataset.zarr" / "meta").is_dir():
         _log(f"{task} {method}: synthesizing {a.num_demos} demos")
-        s = _run(synth_cmd(task, method, a.num_demos, a.data_seed, data), d / "log.txt")
+        s = _run(synth_cmd(task_arg(a, task), method, a.num_demos, a.data_seed, data, a.obs == "image"),
+                 d / "log.txt")
         (d / "synth_s.txt").write_text(f"{s:.1f}\n")
     n = json.loads((data / "metrics.json").read_text()).get("num_demos")
     if not n or n > a.num_demos:
@@ -111,7 +168,8 @@ def prepare_data(a, task: str, method: str) -> Path:
         _log(f"{task} {method}: {n} of {a.num_demos} demos (the rest infeasible for the robot after its redraws; "
              "the data table says how many)")
     if not h5.is_file():
-        _run([a.python, WORKER, "convert", data / "dataset.zarr", h5], d / "log.txt")
+        keys = ["--keys", *IMAGE_PROPRIO, "rgb_"] if a.obs == "image" else []
+        _run([a.python, WORKER, "convert", data / "dataset.zarr", h5, *keys], d / "log.txt")
     return h5
 
 
@@ -140,8 +198,9 @@ def same_data_as(a, task: str, method: str, methods) -> str | None:
 
 
 def train_cmd(a, h5: Path, out: Path, seed: int) -> list:
+    extra = (["--encoder", a.encoder] if a.obs == "image" else []) + (["--cuda"] if a.cuda else [])
     return [a.python, WORKER, "train", h5, out, "--seed", seed, "--steps", a.steps, "--batch-size", a.batch_size,
-            "--hidden", *a.hidden, "--lr", a.lr]
+            "--hidden", *a.hidden, "--lr", a.lr, *extra]
 
 
 def train(a, task: str, method: str, h5: Path, seed: int) -> Path:
@@ -154,8 +213,9 @@ def train(a, task: str, method: str, h5: Path, seed: int) -> Path:
 
 def policy_eval_cmd(a, task: str, ckpt: Path, out: Path) -> list:
     """The ``fte policy-eval`` command that gives one row's episodes."""
-    return ["fte", "policy-eval", task, "--policy", POLICY_SPEC, "--policy-arg", f"ckpt={ckpt}", "--policy-python",
-            a.python, "--episodes", a.episodes, "--no-render", "--quiet", "--out", out]
+    return ["fte", "policy-eval", task_arg(a, task), "--policy", POLICY_SPEC, "--policy-arg", f"ckpt={ckpt}",
+            "--policy-python", a.python, "--episodes", a.episodes, "--render" if a.obs == "image" else "--no-render",
+            "--quiet", "--out", out]
 
 
 def evaluate(a, env, task: str, ckpt: Path) -> dict:
@@ -177,7 +237,7 @@ def evaluate(a, env, task: str, ckpt: Path) -> dict:
     finally:
         pol.close()
     res = {"task": task, "policy": POLICY_SPEC, "policy_kwargs": {"ckpt": str(ckpt)}, "policy_python": str(a.python),
-           "instance_seed": e.instance_seed, "seeds": list(range(a.episodes)), "render": False,
+           "instance_seed": e.instance_seed, "seeds": list(range(a.episodes)), "render": a.obs == "image",
            "n_obs_steps": pol.n_obs_steps, "n_action_steps": pol.n_action_steps, "rate_hz": e.rate_hz,
            "max_steps": e.max_steps, "wall_time_s": wall, "summary": ev["summary"], "episodes": ev["episodes"],
            "command": " ".join(map(str, policy_eval_cmd(a, task, ckpt, ckpt / "eval")))}
@@ -206,7 +266,9 @@ def dump_instances(env, episodes: int, path: Path) -> dict:
         out[str(i)] = {nm: [*map(float, m[:3, 3]), float(Rotation.from_matrix(m[:3, :3]).as_euler("xyz", degrees=True)[2])]
                        for nm, m in ref.initial_poses.items()}
         out[str(i)]["_start"] = [*map(float, ref.pos[0])]
-    path.write_text(json.dumps(out, indent=1))
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")  # two runs of the same task may write it at once
+    tmp.write_text(json.dumps(out, indent=1))
+    os.replace(tmp, path)
     return out
 
 
@@ -528,14 +590,28 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--python", type=Path, default=Path("/tmp/rm-venv/bin/python"),
                    help="the venv with benchmarks/requirements-policy.txt")
-    p.add_argument("--work", type=Path, default=Path("/tmp/bench_policy"))
-    p.add_argument("--table", type=Path, default=ROOT / "benchmarks" / "results" / "policy_table.md")
+    p.add_argument("--obs", choices=("lowdim", "image"), default="lowdim",
+                   help="the policy's inputs: every low-dimensional key (object poses included), or camera "
+                   "images + the robot's own state (--cameras at --image-size; rendered data and evaluation)")
+    p.add_argument("--cameras", nargs="+", default=["front"], help="--obs image: the example's cameras to use")
+    p.add_argument("--image-size", nargs=2, type=int, default=[96, 128], metavar=("H", "W"),
+                   help="--obs image: rendered size of each camera")
+    p.add_argument("--encoder", choices=("shallow", "resnet18"), default="shallow",
+                   help="--obs image: the image encoder per camera (shallow: CPU-sized; resnet18: robomimic's "
+                   "default, for a GPU)")
+    p.add_argument("--cuda", action="store_true", help="train on the GPU (the venv's torch must have CUDA)")
+    p.add_argument("--work", type=Path, default=None, help="default /tmp/bench_policy (--obs image: "
+                   "/tmp/bench_policy_image)")
+    p.add_argument("--table", type=Path, default=None, help="default benchmarks/results/policy_table.md "
+                   "(--obs image: policy_table_image.md)")
     p.add_argument("--reference", default="fte", choices=METHODS)
     p.add_argument("--table-only", action="store_true")
     p.add_argument("--check-cli", nargs=3, metavar=("TASK", "METHOD", "SEED"),
                    help="re-run one row with the fte policy-eval command and compare")
     a = p.parse_args(argv)
-    a.work = a.work.resolve()
+    sfx = "_image" if a.obs == "image" else ""
+    a.work = (a.work or Path(f"/tmp/bench_policy{sfx}")).resolve()
+    a.table = a.table or ROOT / "benchmarks" / "results" / f"policy_table{sfx}.md"
     if a.check_cli:
         check_cli(a, a.check_cli[0], a.check_cli[1], int(a.check_cli[2]))
         return 0
@@ -544,7 +620,7 @@ def main(argv=None) -> int:
 
         for t in a.tasks:
             h5 = {m: prepare_data(a, t, m) for m in a.methods}
-            env = make_env(t, render=False)
+            env = make_env(task_arg(a, t), render=a.obs == "image")
             dump_instances(env, a.episodes, a.work / t / "instances.json")
             twin = {m: same_data_as(a, t, m, list(a.methods)) for m in a.methods}
             for s in a.seeds:
@@ -601,11 +677,15 @@ def write_table(a) -> None:
     md, js = build_table(a.work, TASKS, METHODS, a.reference)
     js["settings"] = {"num_demos": a.num_demos, "data_seed": a.data_seed, "steps": a.steps, "batch_size": a.batch_size,
                       "hidden": a.hidden, "lr": a.lr, "episodes": a.episodes, "python": str(a.python),
-                      "policy": "robomimic BC-MLP, n_obs_steps 2, n_action_steps 8 (absolute targets -> delta actions), control-step input"}
+                      "obs": a.obs, "policy": "robomimic BC-MLP, n_obs_steps 2, n_action_steps 8 (absolute targets -> "
+                      "delta actions), control-step input" + (f"; images {a.cameras} at {a.image_size[0]}x{a.image_size[1]}, "
+                      "current frame, ShallowConv + spatial softmax per camera; proprioception only" if a.obs == "image" else "")}
     a.table.parent.mkdir(parents=True, exist_ok=True)
     steps = {t: sorted({s["train"]["steps"] for s in tj.values()}) for t, tj in js["tasks"].items()}
-    head = (f"Policy-level comparison (benchmarks/bench_policy.py): robomimic BC-MLP {a.hidden} (2 frames in, 8 targets "
-            f"out), {a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per "
+    inputs = (f"cameras {' + '.join(a.cameras)} at {a.image_size[0]}x{a.image_size[1]} + robot state, no object poses; "
+              if a.obs == "image" else "")
+    head = (f"Policy-level comparison (benchmarks/bench_policy.py --obs {a.obs}): robomimic BC-MLP {a.hidden} ({inputs}2 "
+            f"frames in, 8 targets out), {a.num_demos} demos per method (data seed {a.data_seed}), {a.episodes} held-out instances per "
             "policy; gradient steps: " + ", ".join(f"{t} {'/'.join(map(str, v))}" for t, v in steps.items()) + ".\n")
     js["settings"]["steps_per_task"] = steps
     a.table.write_text(head + md)

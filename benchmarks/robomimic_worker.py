@@ -58,14 +58,20 @@ ENV_META = {"env_name": "fte", "type": 1, "env_kwargs": {}}  # robomimic needs o
 
 
 def _zarr_episodes(path: str, prefixes=("lowdim_",)):
+    """The dataset's keys that start with one of ``prefixes``: low-dimensional ones as float32,
+    camera images (``rgb_*``, (T, H, W, 3) uint8 in the file's channel order) as stored."""
     import zarr
 
     z = zarr.open(path, mode="r")
     keys = sorted(k for k in z["data"].array_keys() if k.startswith(tuple(prefixes)))
     ends = np.asarray(z["meta/episode_ends"][:])
-    data = {k: np.asarray(z["data"][k][:], dtype=np.float32) for k in keys}
+    data = {k: np.asarray(z["data"][k][:], dtype=np.uint8 if _is_image(k) else np.float32) for k in keys}
     act = np.asarray(z["data/action"][:], dtype=np.float32)
     return keys, ends, data, act
+
+
+def _is_image(key: str) -> bool:
+    return key.startswith("rgb_")
 
 
 def _shift(x: np.ndarray, j: int) -> np.ndarray:
@@ -119,6 +125,8 @@ def convert(zarr_path: str, out: str, n_obs: int = 2, chunk: int = 8, prefixes=(
     # robomimic's hdf5_normalize_obs: 0.3.0's breaks on sequences ("shape mismatch").
     norm = {}
     for k in keys:
+        if _is_image(k):  # robomimic scales images itself (uint8 HWC -> float CHW in [0, 1])
+            continue
         m, sd = data[k].mean(0), data[k].std(0)
         norm[k] = {"mean": m.tolist(), "std": np.maximum(sd, STD_FLOOR if k != "step" else 1.0).tolist()}
         data[k] = ((data[k] - m) / np.asarray(norm[k]["std"], np.float32)).astype(np.float32)
@@ -131,7 +139,7 @@ def convert(zarr_path: str, out: str, n_obs: int = 2, chunk: int = 8, prefixes=(
             d = g.create_group(f"demo_{i}")
             n = int(b - a)
             for k in keys:
-                for j in range(n_obs if k != "step" else 1):
+                for j in range(_frames(k, n_obs)):
                     x = _shift(data[k][a:b], j)
                     name = k if j == 0 else f"{k}_prev{j}"
                     d.create_dataset(f"obs/{name}", data=x)
@@ -145,7 +153,7 @@ def convert(zarr_path: str, out: str, n_obs: int = 2, chunk: int = 8, prefixes=(
             total += n
         g.attrs["total"] = total
         g.attrs["env_args"] = json.dumps(ENV_META)
-        model_keys = [k if j == 0 else f"{k}_prev{j}" for k in keys for j in range(n_obs if k != "step" else 1)]
+        model_keys = [k if j == 0 else f"{k}_prev{j}" for k in keys for j in range(_frames(k, n_obs))]
         scale = {"mid": mid.tolist(), "half_span": (span / 2).tolist(), "obs_keys": model_keys, "base_keys": keys,
                  "obs_norm": norm, "n_obs": n_obs, "chunk": chunk, "target": target, "phase": phase}
         g.attrs["fte_action_scale"] = json.dumps(scale)
@@ -154,8 +162,14 @@ def convert(zarr_path: str, out: str, n_obs: int = 2, chunk: int = 8, prefixes=(
     return scale
 
 
+def _frames(key: str, n_obs: int) -> int:
+    """Frames of ``key`` the policy sees: images and the step counter only the current one (an
+    image encoder per earlier frame would double the CPU training cost)."""
+    return 1 if key == "step" or _is_image(key) else n_obs
+
+
 def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: float, arch: str = "mlp",
-            horizon: int = 10):
+            horizon: int = 10, encoder: str = "shallow", cuda: bool = False):
     from robomimic.config import config_factory
 
     c = config_factory("bc")
@@ -168,12 +182,30 @@ def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: flo
         c.train.hdf5_normalize_obs = False  # done by convert()
         c.train.frame_stack = 1
         c.train.seq_length = 1
-        c.train.cuda = False
+        c.train.cuda = bool(cuda)
         c.experiment.rollout.enabled = False
         c.experiment.validate = False
         c.experiment.logging.log_tb = False
-        c.observation.modalities.obs.low_dim = list(keys)
-        c.observation.modalities.obs.rgb = []
+        c.observation.modalities.obs.low_dim = [k for k in keys if not _is_image(k)]
+        c.observation.modalities.obs.rgb = [k for k in keys if _is_image(k)]
+        if c.observation.modalities.obs.rgb:
+            # encoder "shallow", CPU-sized: robomimic's ShallowConv (4 conv layers) with its spatial
+            # softmax (32 keypoints) and a 64-wide projection per camera; "resnet18": robomimic's
+            # default image encoder (ResNet-18 trunk, 11 M parameters per camera; for a GPU).
+            enc = c.observation.encoder.rgb
+            if encoder == "resnet18":
+                enc.core_kwargs.backbone_class = "ResNet18Conv"
+                enc.core_kwargs.backbone_kwargs = {"pretrained": False, "input_coord_conv": False}
+            elif encoder == "shallow":
+                enc.core_kwargs.backbone_class = "ShallowConv"
+                enc.core_kwargs.backbone_kwargs = {"output_channel": 32}
+            else:
+                raise ValueError(f"encoder: expected 'shallow' or 'resnet18', got {encoder!r}")
+            enc.core_kwargs.pool_class = "SpatialSoftmax"
+            enc.core_kwargs.pool_kwargs = {"num_kp": 32, "learnable_temperature": False, "temperature": 1.0,
+                                           "noise_std": 0.0}
+            enc.core_kwargs.feature_dimension = 64
+            c.train.hdf5_cache_mode = "low_dim"  # images read per batch: all of them would not fit
         if arch == "rnn":  # robomimic's BC-RNN (its low-dim configs: LSTM 2 x hidden, no MLP after it)
             c.train.seq_length = horizon
             c.algo.rnn.enabled = True
@@ -188,8 +220,10 @@ def _config(hdf5: str, keys: list, seed: int, batch: int, hidden: tuple, lr: flo
 
 
 def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidden=(256, 256),
-          lr: float = 1e-4, steps_per_epoch: int = 500, arch: str = "mlp", horizon: int = 10) -> dict:
-    """robomimic BC on ``hdf5``; writes ``out_dir/model.pth`` and ``out_dir/train.json``."""
+          lr: float = 1e-4, steps_per_epoch: int = 500, arch: str = "mlp", horizon: int = 10,
+          encoder: str = "shallow", cuda: bool = False) -> dict:
+    """robomimic BC on ``hdf5``; writes ``out_dir/model.pth`` and ``out_dir/train.json``.
+    ``encoder`` (datasets with images): see :func:`_config`; ``cuda``: train on the GPU."""
     import h5py
     import torch
     from torch.utils.data import DataLoader
@@ -203,13 +237,15 @@ def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidd
     with h5py.File(hdf5, "r") as f:
         scale = json.loads(f["data"].attrs["fte_action_scale"])
     keys = scale["obs_keys"]
-    cfg = _config(hdf5, keys, seed, batch, hidden, lr, arch, horizon)
+    cfg = _config(hdf5, keys, seed, batch, hidden, lr, arch, horizon, encoder, cuda)
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
     ObsUtils.initialize_obs_utils_with_config(cfg)
     shape_meta = FileUtils.get_shape_metadata_from_dataset(dataset_path=hdf5, all_obs_keys=keys)
-    device = torch.device("cpu")
+    if cuda and not torch.cuda.is_available():
+        raise SystemExit("--cuda: torch sees no CUDA device")
+    device = torch.device("cuda" if cuda else "cpu")
     model = algo_factory(algo_name="bc", config=cfg, obs_key_shapes=shape_meta["all_shapes"],
                          ac_dim=shape_meta["ac_dim"], device=device)
     trainset, _ = TrainUtils.load_data_for_training(cfg, obs_keys=keys)
@@ -231,7 +267,8 @@ def train(hdf5: str, out_dir: str, seed: int, steps: int, batch: int = 100, hidd
     TrainUtils.save_model(model=model, config=cfg, env_meta=ENV_META, shape_meta=shape_meta,
                           ckpt_path=os.path.join(out_dir, "model.pth"))
     info = {"hdf5": os.path.abspath(hdf5), "seed": seed, "steps": steps, "batch_size": batch,
-            "arch": arch, "horizon": horizon if arch == "rnn" else None, "hidden": list(hidden), "lr": lr, "obs_keys": keys, "action_scale": scale,
+            "arch": arch, "horizon": horizon if arch == "rnn" else None, "encoder": encoder if any(
+                _is_image(k) for k in keys) else None, "device": str(device), "hidden": list(hidden), "lr": lr, "obs_keys": keys, "action_scale": scale,
             "train_s": wall, "loss": log, "n_samples": len(trainset), "robomimic": _robomimic_version(),
             "torch": torch.__version__}
     with open(os.path.join(out_dir, "train.json"), "w") as f:
@@ -299,7 +336,8 @@ class RobomimicPolicy:
         with open(os.path.join(d, "train.json")) as f:
             info = json.load(f)
         sc = info["action_scale"]
-        self.keys = [k for k in sc["base_keys"] if k != "step"]
+        self.keys = [k for k in sc["base_keys"] if k != "step" and not _is_image(k)]
+        self.image_keys = [k for k in sc["base_keys"] if _is_image(k)]
         self.phase = bool(sc.get("phase", False))
         self._step = 0
         self.n_obs_steps, self.chunk = int(sc["n_obs"]), int(sc["chunk"])
@@ -327,6 +365,9 @@ class RobomimicPolicy:
             h = (np.asarray(obs[k], np.float32) - self.norm[k][0]) / self.norm[k][1]  # (n_obs_steps, D), oldest first
             for j in range(self.n_obs_steps):
                 ob[k if j == 0 else f"{k}_prev{j}"] = h[max(len(h) - 1 - j, 0)]
+        for k in self.image_keys:  # the current frame, as robomimic's obs processing gives it to the encoder
+            img = np.asarray(obs[k])[-1]
+            ob[k] = np.ascontiguousarray(np.transpose(img, (2, 0, 1)), dtype=np.float32) / 255.0
         if self.phase:
             m, sd = self.norm["step"]
             ob["step"] = (np.array([self._step], np.float32) - m) / sd
@@ -359,12 +400,15 @@ def main(argv=None) -> int:
     t.add_argument("--lr", type=float, default=1e-4)
     t.add_argument("--arch", choices=("mlp", "rnn"), default="mlp", help="BC-MLP or BC-RNN (LSTM)")
     t.add_argument("--horizon", type=int, default=10, help="BC-RNN: sequence length and hidden-state reset period")
+    t.add_argument("--encoder", choices=("shallow", "resnet18"), default="shallow",
+                   help="image encoder per camera (datasets with rgb_ keys)")
+    t.add_argument("--cuda", action="store_true", help="train on the GPU")
     a = p.parse_args(argv)
     if a.cmd == "convert":
         convert(a.zarr, a.out, a.n_obs, a.chunk, tuple(a.keys), a.target, not a.no_phase)
     else:
         info = train(a.hdf5, a.out_dir, a.seed, a.steps, a.batch_size, tuple(a.hidden), a.lr, arch=a.arch,
-                     horizon=a.horizon)
+                     horizon=a.horizon, encoder=a.encoder, cuda=a.cuda)
         print(json.dumps({k: info[k] for k in ("seed", "steps", "train_s", "n_samples")}))
     return 0
 

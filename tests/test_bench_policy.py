@@ -96,3 +96,53 @@ def test_absolute_targets_become_the_stored_delta_actions(write_a_zarr):
     # and a wrong rot6d layout is caught by the same comparison (the test can fail)
     d = robomimic_worker._deltas(ee[a0 + 40], ee[a0 + 41:a0 + 49], "rows")
     assert np.abs(d - act[a0 + 40:a0 + 48])[:, 3:9].max() > 1e-3
+
+
+def _image_args(tmp_path, cameras=("front",), size=(24, 32)):
+    import argparse
+
+    return argparse.Namespace(work=tmp_path, cameras=list(cameras), image_size=list(size), obs="image")
+
+
+def test_image_rig_keeps_the_example_but_its_cameras(tmp_path):
+    from fte.config import load_config
+    from fte.env.instances import load_task
+
+    ex = load_task("push-pick-place")
+    cfg = load_config(bench_policy.image_task(_image_args(tmp_path, ("front", "hand"), (96, 128)), "push-pick-place"))
+    assert [c.name for c in cfg.cameras] == ["front", "hand"]
+    assert all((c.width, c.height, c.sensor) == (128, 96, None) for c in cfg.cameras)
+    hand = {c.name: c for c in ex.cameras}["hand"]  # intrinsics of its 640x480 sensor
+    fx, fy, cx, cy = cfg.cameras[1].intrinsics
+    assert (fx, fy, cx, cy) == pytest.approx([hand.intrinsics[0] / 5, hand.intrinsics[1] / 5, 64.0, 48.0])
+    assert cfg.objects.keys() == ex.objects.keys() and cfg.perturb == ex.perturb and cfg.synth == ex.synth
+    assert cfg.render.enabled and list(cfg.output.formats) == ["dp-zarr"]
+    # the example's own size keeps that camera as it is (sensor-size render and shrink)
+    own = load_config(bench_policy.image_task(_image_args(tmp_path / "own", ("hand",), (240, 320)), "push-pick-place"))
+    assert own.cameras[0] == hand
+    with pytest.raises(SystemExit, match="no camera"):
+        bench_policy.image_task(_image_args(tmp_path / "bad", ("wrist",)), "push-pick-place")
+
+
+def test_image_dataset_converts_to_one_current_frame_per_camera(tmp_path):
+    import h5py
+    import zarr
+
+    from fte.config import load_config
+    from fte.pipeline import run_synth
+
+    cfg = load_config(bench_policy.image_task(_image_args(tmp_path), "push-pick-place"))
+    run_synth(cfg, tmp_path / "run", num_demos=1, seed=3, render=True, formats=("dp-zarr",), plots=False, quiet=True)
+    zp = str(tmp_path / "run" / "dataset.zarr")
+    z = zarr.open_group(zp, mode="r")
+    keys = ["lowdim_ee_states", "lowdim_joint_states", "rgb_"]
+    sc = robomimic_worker.convert(zp, str(tmp_path / "rm.hdf5"), prefixes=tuple(keys))
+    assert sc["base_keys"] == ["lowdim_ee_states", "lowdim_joint_states", "rgb_images_1", "step"]
+    assert "rgb_images_1" in sc["obs_keys"] and "rgb_images_1_prev1" not in sc["obs_keys"]
+    assert "lowdim_ee_states_prev1" in sc["obs_keys"] and "rgb_images_1" not in sc["obs_norm"]
+    with h5py.File(tmp_path / "rm.hdf5", "r") as f:
+        img = f["data/demo_0/obs/rgb_images_1"]
+        assert img.dtype == np.uint8 and img.shape[1:] == (24, 32, 3)
+        np.testing.assert_array_equal(img[:], z["data/rgb_images_1"][:len(img)])  # as stored, channel order too
+        assert not any(k.startswith("lowdim_object_") for k in f["data/demo_0/obs"])  # the images must show them
+        assert img[:].std() > 5  # a picture, not a blank
