@@ -526,6 +526,7 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
                   f"{f('peak_vertical_accel_m_s2_median', '{:.2f}')} | "
                   f"{d['action_step_m_mean'] * 1000:.1f} |" if d.get("action_step_m_mean") is not None else f"| {m} | — |")
     md[1] = md[1].replace("{n}", str(n))
+    md += failed_checks_md(task, by_m, methods)
     ip = work / task / "instances.json"
     if ip.is_file() and any("writing_error" in e for rows in by_m.values() for r in rows for e in r["episodes"]):
         inst = json.loads(ip.read_text())
@@ -542,6 +543,34 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
                      if "writing_error" in e and a_ <= yaw.get(e["instance_index"], -1) < b_]
                 cells.append(f"{np.mean(v):.3f}" if v else "—")
             md.append(f"| {m} | " + " | ".join(cells) + " |")
+    return md
+
+
+def failed_checks(rows: list) -> dict:
+    """Per success predicate (``moved:box:@push`` ...), in how many of the rows' episodes it
+    failed; ``None``: the episodes that failed none (successes)."""
+    out: dict = {}
+    for r in rows:
+        for e in r["episodes"]:
+            bad = [k for k, v in (e.get("predicates") or {}).items() if not v]
+            for k in bad or [None]:
+                out[k] = out.get(k, 0) + 1
+    return out
+
+
+def failed_checks_md(task: str, by_m: dict, methods) -> list:
+    """Where the policies fail: per method, the episodes each success check failed in (a task
+    with one check, write-a's, says nothing more than the success column and is left out)."""
+    per = {m: failed_checks(by_m[m]) for m in methods if m in by_m}
+    names = sorted({k for m in per for r in by_m[m] for e in r["episodes"] for k in (e.get("predicates") or {})})
+    if len(names) < 2:
+        return []
+    md = ["", f"Which success check the policies' episodes fail ({task}; episodes over seeds x instances, an "
+              "episode can fail several):", "",
+          "| method | episodes | " + " | ".join(f"`{k}` failed" for k in names) + " |", "|---|---|" + "---|" * len(names)]
+    for m, d in per.items():
+        n = sum(len(r["episodes"]) for r in by_m[m])
+        md.append(f"| {m} | {n} | " + " | ".join(str(d.get(k, 0)) for k in names) + " |")
     return md
 
 

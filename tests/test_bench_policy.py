@@ -146,3 +146,13 @@ def test_image_dataset_converts_to_one_current_frame_per_camera(tmp_path):
         np.testing.assert_array_equal(img[:], z["data/rgb_images_1"][:len(img)])  # as stored, channel order too
         assert not any(k.startswith("lowdim_object_") for k in f["data/demo_0/obs"])  # the images must show them
         assert img[:].std() > 5  # a picture, not a blank
+
+
+def test_failed_checks_count_each_failing_predicate_once_per_episode():
+    eps = [{"predicates": {"moved": True, "lifted": False, "inside": False}},
+           {"predicates": {"moved": True, "lifted": True, "inside": False}},
+           {"predicates": {"moved": True, "lifted": True, "inside": True}}]
+    d = bench_policy.failed_checks([{"episodes": eps}, {"episodes": eps[:1]}])
+    assert d == {"lifted": 2, "inside": 3, None: 1}
+    md = "\n".join(bench_policy.failed_checks_md("t", {"fte": [{"episodes": eps}]}, ["fte", "trajopt"]))
+    assert "| fte | 3 | 2 | 1 | 0 |" in md  # columns: inside, lifted, moved (sorted; a check never failed too)
