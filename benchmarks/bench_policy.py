@@ -25,6 +25,13 @@ For each task (``--tasks``) and method (``--methods``):
    per policy, so the 50 instances are synthesized once per task instead of once per row; the
    command above gives the same episodes (checked: ``--check-cli``).
 
+``--obs image``: the same policy on camera images and the robot's own state (``lowdim_ee_states``,
+``lowdim_joint_states``; no object poses): the example re-written under ``--work`` with only
+``--cameras`` at ``--image-size`` (:func:`image_task`), the data synthesized with ``--render``,
+robomimic's ShallowConv + spatial-softmax encoder per camera (``--encoder resnet18 --cuda`` on a
+GPU), the current frame of each camera, evaluation with rendering (``fte policy-eval TASK.yaml
+--render``). Default work ``/tmp/bench_policy_image``, table ``policy_table_image.md``.
+
 Everything is written under ``--work`` (default ``/tmp/bench_policy``) and skipped when already
 there (resumable: ``data/dataset.zarr``, ``seed_<s>/model.pth``, ``seed_<s>/eval/results.json``);
 the table is rebuilt from whatever rows exist: ``--table`` (markdown) and its ``.json``.
