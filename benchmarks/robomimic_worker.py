@@ -1,4 +1,4 @@
-"""robomimic's BC policy on an fte low-dimensional dataset: conversion, training, serving.
+"""robomimic's BC policy on an fte dataset (low-dimensional, or with images): conversion, training, serving.
 
 Runs in a venv of its own with robomimic (``benchmarks/requirements-policy.txt``; robomimic pins
 numpy < 2, fte needs numpy >= 2, so fte is never imported here). Driven by
@@ -30,6 +30,11 @@ The policy (the same for every method's data; settings in :func:`convert`, :func
   (Diffusion Policy's ``n_obs_steps = 2``, given to the MLP as ``<key>_prev1`` inputs), z-scored
   with a floor on the spread (``STD_FLOOR``), and the control step since the episode's start
   (``step``; the policy counts the steps it has executed);
+- with images (``convert --keys lowdim_ee_states lowdim_joint_states rgb_``, bench_policy's
+  ``--obs image``): each camera's current frame as robomimic's ``rgb`` modality (uint8 HWC in
+  the file, in its channel order; robomimic's own scaling to CHW in [0, 1]), encoded per camera by
+  ShallowConv + spatial softmax (``train --encoder resnet18`` for robomimic's default ResNet-18,
+  untrained weights: nothing is downloaded); the low-dimensional keys as above;
 - outputs: a chunk of 8 end-effector targets (Diffusion Policy's ``n_action_steps = 8``, one
   80-wide output), each the absolute ``[pos, rot6d, gripper]`` the corresponding stored action
   leads to; :class:`RobomimicPolicy` turns them into the dataset's delta actions from the
