@@ -107,6 +107,7 @@ def image_task(a, task: str) -> Path:
     and the held-out instances are the low-dimensional rows' instances."""
     import yaml
 
+    from fte.config import CameraConfig
     from fte.examples import write_example
 
     d = a.work / task / "task"
@@ -120,7 +121,9 @@ def image_task(a, task: str) -> Path:
     for c in raw.get("cameras", []):
         if c["name"] not in a.cameras:
             continue
-        if (c.get("height", 240), c.get("width", 320)) == (h, w):  # the example's own rig (sensor, model)
+        size = (c.get("height", CameraConfig.model_fields["height"].default),
+                c.get("width", CameraConfig.model_fields["width"].default))
+        if size == (h, w):  # the example's own rig (sensor, model)
             cams.append(c)
             continue
         if c.get("intrinsics") is not None:

@@ -359,6 +359,9 @@ class RobomimicPolicy:
         norm = info["action_scale"]["obs_norm"]
         self.norm = {k: (np.asarray(v["mean"], np.float32), np.asarray(v["std"], np.float32)) for k, v in norm.items()}
         self.policy, _ = FileUtils.policy_from_checkpoint(ckpt_path=path, device=torch.device("cpu"))
+        import robomimic.utils.obs_utils as ObsUtils  # initialised from the checkpoint's config just above
+
+        self._process = ObsUtils.process_obs
 
     def reset(self) -> None:
         self.policy.start_episode()
@@ -370,9 +373,8 @@ class RobomimicPolicy:
             h = (np.asarray(obs[k], np.float32) - self.norm[k][0]) / self.norm[k][1]  # (n_obs_steps, D), oldest first
             for j in range(self.n_obs_steps):
                 ob[k if j == 0 else f"{k}_prev{j}"] = h[max(len(h) - 1 - j, 0)]
-        for k in self.image_keys:  # the current frame, as robomimic's obs processing gives it to the encoder
-            img = np.asarray(obs[k])[-1]
-            ob[k] = np.ascontiguousarray(np.transpose(img, (2, 0, 1)), dtype=np.float32) / 255.0
+        for k in self.image_keys:  # the current frame, through robomimic's own rgb processing (HWC uint8 -> CHW [0, 1])
+            ob[k] = self._process(np.asarray(obs[k])[-1], obs_key=k)
         if self.phase:
             m, sd = self.norm["step"]
             ob["step"] = (np.array([self._step], np.float32) - m) / sd
