@@ -33,6 +33,7 @@ from .io.atomic import atomic_path
 from .metrics.task import SuccessPredicate, TaskCheckOptions
 from .motion.avoid import AvoidOptions
 from .motion.perturb import PerturbOptions, TimeScale
+from .motion.retime import RetimeOptions
 from .motion.segment import SegmentOptions
 from .motion.skill import DMPOptions
 from .options import Bounded, Pose, Vec3, format_validation
@@ -266,6 +267,7 @@ class TaskConfig(_Model):
     expert: Path
     demo_key: str | None = None
     segmentation: SegmentOptions = SegmentOptions()
+    retime: RetimeOptions = RetimeOptions()
     segments: list[SegmentConfig] = []
     dmp: DMPOptions = DMPOptions()
     objects: dict[str, ObjectConfig] = {}

@@ -22,6 +22,7 @@ from .io.atomic import atomic_path
 from .io.loaders import load_demo
 from .io.teleop_h5 import list_demo_keys, read_teleop_h5
 from .methods import METHODS, SynthResult, synthesize_method
+from .motion.retime import retime_hesitations
 from .motion.segment import segment
 from .motion.skill import SkillModel, fit
 from .outcomes import task_outcome
@@ -41,8 +42,9 @@ DEFAULT_SHARD_SIZE = 8
 
 
 def prepare(cfg: TaskConfig) -> tuple[Demo, SkillModel]:
-    """Load the expert, segment it and fit its pose DMPs, checking it against the config."""
-    demo = load_expert(cfg)
+    """Load the expert (its hesitations compressed with ``retime``), segment it and fit its pose
+    DMPs, checking it against the config."""
+    demo = retime_hesitations(load_expert(cfg), cfg.retime)
     segs = segment(demo, cfg.segmentation)
     if cfg.segments and len(cfg.segments) != len(segs):
         raise FteError(
