@@ -314,7 +314,7 @@ def test_the_images_show_the_stored_object_poses(tmp_path):
                           background=np.zeros(3, np.float32), sh_degree=s.sh_degree)
 
     checked = 0
-    for k in np.linspace(0, len(box) - 1, 8).astype(int):
+    for k in np.linspace(0, len(box) - 1, 12).astype(int):
         if np.linalg.norm(pos[k] - box[k, :3]) < 0.1:
             continue  # the hand is at the box: it may hide it
         alone = render(placed("box", k))

@@ -71,6 +71,10 @@ def config() -> dict:
         "name": NAME,
         "description": DESCRIPTION,
         "expert": "expert.h5",
+        # The operator hovers above the box before the descent and at it before closing: played
+        # faster (the path kept), so a policy trained on the data is not left guessing when the
+        # hold ends (fte.motion.retime; benchmarks/bench_policy.py measures it).
+        "retime": {"enabled": True},
         "segments": [
             # Reaching into the clutter and pushing are contact segments: no coupling there.
             {"label": "approach", "object": "box", "avoid": {"enabled": False}},
