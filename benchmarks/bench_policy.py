@@ -398,14 +398,17 @@ def data_stats(task_dir: Path, method: str) -> dict:
             act = np.asarray(z["data/action"][:], dtype=np.float64)
             starts = np.concatenate([[0], ends[:-1]])
             rate = 10.0
-            az, lens, step = [], [], []
+            az, lens, step, still = [], [], [], []
             for a0, b0 in zip(starts, ends):
                 z_ = ee[a0:b0, 2]
                 if len(z_) > 2:
                     az.append(np.abs(np.diff(z_, 2)).max() * rate * rate)
                 lens.append(b0 - a0)
                 step.append(np.linalg.norm(act[a0:b0, :3], axis=1).mean())
+                # hesitations: control steps in which the hand moves under 1 cm/s
+                still.append(int((np.linalg.norm(np.diff(ee[a0:b0, :3], axis=0), axis=1) * rate < 0.01).sum()))
             out["peak_vertical_accel_m_s2_median"] = float(np.median(az))
+            out["still_steps_mean"] = float(np.mean(still))
             out["episode_length_steps_mean"] = float(np.mean(lens))
             out["action_step_m_mean"] = float(np.mean(step))
         except Exception as e:  # a diagnostic only: say why it is missing
@@ -521,8 +524,8 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
     """Per task: what each method's data looks like, and (where the task has a board) the
     policies' writing error by the board's yaw on the held-out instances."""
     md = ["", f"Data of each method ({task}; `fte synth` metrics on the {{n}} demos, and the motion at 10 Hz):", "",
-          "| method | demos (redrawn / dropped for the robot) | data task success | data valid | data writing error | data EE / arm collided | peak vertical accel. (median, m/s²) | mean step (mm) |",
-          "|---|---|---|---|---|---|---|---|"]
+          "| method | demos (redrawn / dropped for the robot) | data task success | data valid | data writing error | data EE / arm collided | peak vertical accel. (median, m/s²) | mean step (mm) | steps under 1 cm/s per demo | steps per demo |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     n = None
     for m in methods:
         if m not in tj:
@@ -534,7 +537,8 @@ def diagnostics_md(work: Path, task: str, by_m: dict, tj: dict, methods) -> list
                   f"{f('task_success', '{:.0%}')} | {f('valid', '{:.0%}')} | {f('writing_error', '{:.3f}')} | "
                   f"{f('collided', '{:.0%}')} / {f('arm_collided', '{:.0%}')} | "
                   f"{f('peak_vertical_accel_m_s2_median', '{:.2f}')} | "
-                  f"{d['action_step_m_mean'] * 1000:.1f} |" if d.get("action_step_m_mean") is not None else f"| {m} | — |")
+                  f"{d['action_step_m_mean'] * 1000:.1f} | {f('still_steps_mean', '{:.1f}')} | "
+                  f"{f('episode_length_steps_mean', '{:.1f}')} |" if d.get("action_step_m_mean") is not None else f"| {m} | — |")
     md[1] = md[1].replace("{n}", str(n))
     md += failed_checks_md(task, by_m, methods)
     ip = work / task / "instances.json"
