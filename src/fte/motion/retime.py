@@ -68,6 +68,8 @@ class RetimeOptions:
 
 
 def _moving_average(x: np.ndarray, k: int) -> np.ndarray:
+    # scipy.ndimage.uniform_filter1d(x, k, mode="nearest") to 1e-14; this is what the measured
+    # push-pick-place data (benchmarks/results/policy_table.md) were made with, bit for bit.
     if k <= 1 or len(x) < 2:
         return x
     k = min(k | 1, (len(x) - 1) | 1 if len(x) > 2 else 1)  # odd, no longer than the signal
