@@ -123,3 +123,14 @@ def test_the_task_config_section_reaches_the_fitted_model(tmp_path):
     path.write_text(yaml.safe_dump(raw))
     with pytest.raises(FteError, match="speed_floor"):
         load_config(path)
+
+
+@pytest.mark.parametrize("n,k", [(426, 7), (426, 6), (10, 7), (5, 7), (3, 7)])
+def test_the_motion_window_is_scipys_edge_padded_moving_average(n, k):
+    from scipy.ndimage import uniform_filter1d
+
+    from fte.motion.retime import _moving_average
+
+    x = np.random.default_rng(n + k).random(n)
+    size = min(k | 1, (n - 1) | 1)  # odd and no longer than the signal
+    np.testing.assert_allclose(_moving_average(x, k), uniform_filter1d(x, size=size, mode="nearest"), rtol=0, atol=1e-13)
