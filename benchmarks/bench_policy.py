@@ -160,12 +160,37 @@ def synth_cmd(task: str, method: str, n: int, seed: int, out: Path, render: bool
             "--no-plots", "--no-report", "--quiet", "--out", out]
 
 
+def stale_example_keys(task: str, data: Path, ignore=()) -> list:
+    """The top-level keys in which the example config a dataset was synthesized from
+    (``data/example/task.yaml``, written by ``fte synth --example``) differs from fte's example
+    now (an example changed since: the data under ``--work`` are not what the table claims)."""
+    import tempfile
+
+    import yaml
+
+    from fte.examples import write_example
+
+    old = data / "example" / "task.yaml"
+    if not old.is_file():
+        return []
+    with tempfile.TemporaryDirectory() as tmp:
+        new = yaml.safe_load(write_example(task, Path(tmp) / "ex", scene_assets=False).read_text())
+    was = yaml.safe_load(old.read_text())
+    return sorted(k for k in set(was) | set(new) if k not in ignore and was.get(k) != new.get(k))
+
+
 def prepare_data(a, task: str, method: str) -> Path:
-    """Synthesize and convert one method's dataset (skipped when there)."""
+    """Synthesize and convert one method's dataset (skipped when there and made from the example
+    as it is now)."""
     d = a.work / task / method
     d.mkdir(parents=True, exist_ok=True)
     data = d / "data"
     h5 = d / "robomimic.hdf5"
+    if a.obs == "lowdim" and (data / "dataset.zarr" / "meta").is_dir():
+        stale = stale_example_keys(task, data, ignore=("cameras", "render"))  # no images in these rows
+        if stale:
+            raise SystemExit(f"{data} was synthesized from another {task} config than fte's example now (it differs "
+                             f"in {', '.join(stale)}): use another --work, or delete {d}")
     if not (data / "dataset.zarr" / "meta").is_dir():
         _log(f"{task} {method}: synthesizing {a.num_demos} demos")
         s = _run(synth_cmd(task_arg(a, task), method, a.num_demos, a.data_seed, data, a.obs == "image"),

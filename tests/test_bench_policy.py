@@ -156,3 +156,24 @@ def test_failed_checks_count_each_failing_predicate_once_per_episode():
     assert d == {"lifted": 2, "inside": 3, None: 1}
     md = "\n".join(bench_policy.failed_checks_md("t", {"fte": [{"episodes": eps}]}, ["fte", "trajopt"]))
     assert "| fte | 3 | 2 | 1 | 0 |" in md  # columns: inside, lifted, moved (sorted; a check never failed too)
+
+
+def test_data_made_from_an_older_example_are_refused(tmp_path):
+    import argparse
+
+    import yaml
+
+    from fte.examples import write_example
+
+    data = tmp_path / "work" / "push-pick-place" / "fte-oa" / "data"
+    path = write_example("push-pick-place", data / "example", scene_assets=False)  # as fte synth --example keeps it
+    assert bench_policy.stale_example_keys("push-pick-place", data) == []
+    raw = yaml.safe_load(path.read_text())
+    raw["retime"] = {"enabled": False}  # the example before its expert was retimed
+    raw["cameras"] = raw["cameras"][:1]
+    path.write_text(yaml.safe_dump(raw))
+    assert bench_policy.stale_example_keys("push-pick-place", data) == ["cameras", "retime"]
+    (data / "dataset.zarr" / "meta").mkdir(parents=True)
+    a = argparse.Namespace(work=tmp_path / "work", obs="lowdim")
+    with pytest.raises(SystemExit, match="differs in retime"):
+        bench_policy.prepare_data(a, "push-pick-place", "fte-oa")
