@@ -567,20 +567,24 @@ def test_a_failed_run_leaves_no_folder_it_created(tmp_path, monkeypatch):
 def test_the_estimate_of_the_default_rendered_run_matches_the_measured_size(tmp_path, capsys):
     # README "Large runs": 34.8 MB per rendered push-pick-place demo (dataset.zarr + lerobot/) with
     # its two colour cameras; the Spot rig adds a greyscale fisheye at a quarter of a colour camera's
-    # bytes (measured 30.8 -> 34.5 MB a demo, +12 %), so about 10.2 GB for the default 256; the
+    # bytes (measured 30.8 -> 34.5 MB a demo, +12 %), so about 10.2 GB for the default 256 at 143 frames a demo; the
     # estimate is printed before the run starts.
     from fte.examples import example_task
     from fte.pipeline import SynthRequest
     from fte.progress import Reporter
     from fte.task.preflight import check_synth, estimate_run
 
+    from fte.motion.retime import retime_hesitations
+
     cfg, expert = example_task("push-pick-place", tmp_path / "example")
     e = estimate_run(cfg, 256, expert, SynthRequest())
-    assert e["images"] == e["samples"] * 3 and e["samples"] == 256 * (int(np.ceil(expert.duration * 10)) + 1)
-    ref = 256 * 34.8e6 * (2 + 0.25) / 2
+    per_demo = int(np.ceil(retime_hesitations(expert, cfg.retime).duration * 10)) + 1  # the example retimes its expert
+    assert per_demo == 121 and e["images"] == e["samples"] * 3 and e["samples"] == 256 * per_demo
+    # measured: 34.8 MB for a demo of 143 frames (the expert's recorded 14.2 s)
+    ref = 256 * 34.8e6 / 143 * per_demo * (2 + 0.25) / 2
     assert abs(e["bytes"] - ref) < 0.05 * ref
-    assert 5 * 60 < e["seconds"] < 20 * 60  # 10.6 min measured
+    assert 5 * 60 < e["seconds"] < 20 * 60  # 10.6 min measured (143 frames a demo)
     check_synth(cfg, 256, tmp_path / "out", expert=expert, request=SynthRequest(), reporter=Reporter(False))
     printed = capsys.readouterr()
-    assert "this run: 256 demos, 36608 samples, 109824 images, about 10.2 GB on disk" in printed.out + printed.err
+    assert "this run: 256 demos, 30976 samples, 92928 images, about 8.6 GB on disk" in printed.out + printed.err
     assert not (tmp_path / "out").exists()

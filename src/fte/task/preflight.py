@@ -389,7 +389,10 @@ def estimate_run(cfg: TaskConfig, num_demos: int, expert: Demo, request=None) ->
     render = cfg.render.enabled if getattr(request, "render", None) is None else request.render
     render = bool(render) and cfg.scene is not None and bool(cfg.cameras)
     resample = render or bool(fmts)
-    per_demo = int(np.ceil(expert.duration * cfg.render.rate_hz)) + 1 if resample else expert.n
+    from ..motion.retime import retime_hesitations
+
+    duration = retime_hesitations(expert, cfg.retime).duration  # what the demos last (before time scaling)
+    per_demo = int(np.ceil(duration * cfg.render.rate_hz)) + 1 if resample else expert.n
     samples = int(num_demos) * per_demo
     images = samples * len(cfg.cameras) if render else 0
     px = float(np.mean([c.width * c.height for c in cfg.cameras])) if render else 0.0
