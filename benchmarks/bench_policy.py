@@ -58,6 +58,7 @@ Run (the full table, in the background, resumable)::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import subprocess
@@ -160,21 +161,29 @@ def synth_cmd(task: str, method: str, n: int, seed: int, out: Path, render: bool
             "--no-plots", "--no-report", "--quiet", "--out", out]
 
 
-def stale_example_keys(task: str, data: Path, ignore=()) -> list:
-    """The top-level keys in which the example config a dataset was synthesized from
-    (``data/example/task.yaml``, written by ``fte synth --example``) differs from fte's example
-    now (an example changed since: the data under ``--work`` are not what the table claims)."""
+@functools.lru_cache(maxsize=None)
+def _example_config(task: str) -> dict:
+    """fte's example ``task`` as ``fte synth --example`` writes its task.yaml (once per process)."""
     import tempfile
 
     import yaml
 
     from fte.examples import write_example
 
+    with tempfile.TemporaryDirectory() as tmp:
+        return yaml.safe_load(write_example(task, Path(tmp) / "ex", scene_assets=False).read_text())
+
+
+def stale_example_keys(task: str, data: Path, ignore=()) -> list:
+    """The top-level keys in which the example config a dataset was synthesized from
+    (``data/example/task.yaml``, written by ``fte synth --example``) differs from fte's example
+    now (an example changed since: the data under ``--work`` are not what the table claims)."""
+    import yaml
+
     old = data / "example" / "task.yaml"
     if not old.is_file():
         return []
-    with tempfile.TemporaryDirectory() as tmp:
-        new = yaml.safe_load(write_example(task, Path(tmp) / "ex", scene_assets=False).read_text())
+    new = _example_config(task)
     was = yaml.safe_load(old.read_text())
     return sorted(k for k in set(was) | set(new) if k not in ignore and was.get(k) != new.get(k))
 
@@ -421,18 +430,18 @@ def data_stats(task_dir: Path, method: str) -> dict:
             ends = np.asarray(z["meta/episode_ends"][:])
             ee = np.asarray(z["data/lowdim_ee_states"][:], dtype=np.float64)
             act = np.asarray(z["data/action"][:], dtype=np.float64)
-            starts = np.concatenate([[0], ends[:-1]])
             rate = 10.0
-            az, lens, step, still = [], [], [], []
-            for a0, b0 in zip(starts, ends):
-                z_ = ee[a0:b0, 2]
-                if len(z_) > 2:
-                    az.append(np.abs(np.diff(z_, 2)).max() * rate * rate)
-                lens.append(b0 - a0)
-                step.append(np.linalg.norm(act[a0:b0, :3], axis=1).mean())
-                # hesitations: control steps in which the hand moves under 1 cm/s
-                still.append(int((np.linalg.norm(np.diff(ee[a0:b0, :3], axis=0), axis=1) * rate < 0.01).sum()))
-            out["peak_vertical_accel_m_s2_median"] = float(np.median(az))
+            lens = np.diff(np.concatenate([[0], ends]))
+            ep = np.repeat(np.arange(len(lens)), lens)  # each sample's episode
+            same1, same2 = ep[1:] == ep[:-1], ep[2:] == ep[:-2]  # pairs / triples inside one episode
+            a2 = np.abs(np.diff(ee[:, 2], 2)) * rate * rate
+            az = np.zeros(len(lens))
+            np.maximum.at(az, ep[:-2][same2], a2[same2])
+            step = np.bincount(ep, weights=np.linalg.norm(act[:, :3], axis=1), minlength=len(lens)) / lens
+            # hesitations: control steps in which the hand moves under 1 cm/s
+            slow = (np.linalg.norm(np.diff(ee[:, :3], axis=0), axis=1) * rate < 0.01) & same1
+            still = np.bincount(ep[:-1], weights=slow, minlength=len(lens))
+            out["peak_vertical_accel_m_s2_median"] = float(np.median(az[lens > 2]))
             out["still_steps_mean"] = float(np.mean(still))
             out["episode_length_steps_mean"] = float(np.mean(lens))
             out["action_step_m_mean"] = float(np.mean(step))
